@@ -170,6 +170,12 @@ class TaskConfig:
     episode_s: float = 10.0
     command_period_s: tuple = (3.0, 5.0)
     """The command direction is resampled after a uniform time in this range; None keeps it (set_command)."""
+    command_mode: str = "direction"
+    """"direction": a random unit vector resampled every command_period_s (the authors'). "waypoints": the direction
+    from the robot to a random target point, recomputed every step, with a new target once the robot is within
+    waypoint_radius_m: what the operator of the paper's rectangle does (the rectangle itself is never a target)."""
+    waypoint_distance_m: tuple = (1.0, 3.0)
+    waypoint_radius_m: float = 0.2
     coast_steps: int = 100
     """Of every coast_period steps, the first coast_steps force the action to 0 (coasting and restarts); 0: off."""
     coast_period: int = 400
@@ -196,6 +202,8 @@ class RockEnv(gymnasium.Env):
         self.task = replace(task or TaskConfig(), **task_kw)
         if self.task.terrain not in ("flat", "rough"):
             raise ValueError(f"terrain={self.task.terrain!r} must be 'flat' or 'rough'")
+        if self.task.command_mode not in ("direction", "waypoints"):
+            raise ValueError(f"command_mode={self.task.command_mode!r} must be 'direction' or 'waypoints'")
         self.substeps = self.params.substeps()
         self.render_mode = render_mode
         self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (1,), np.float32)
@@ -310,6 +318,10 @@ class RockEnv(gymnasium.Env):
             self.command = np.array([np.cos(angle), np.sin(angle)])
         self.steps = 0
         self.next_command_step = self._command_interval(rng)
+        self.waypoint = None
+        if self.task.command_mode == "waypoints" and "command" not in options:
+            self._next_waypoint(np.asarray(position[:2]), rng)
+            self.next_command_step = None
         self.last_action = 0.0
         self.last_motor_velocity = 0.0
         frame = self._frame()
@@ -321,6 +333,24 @@ class RockEnv(gymnasium.Env):
             return None
         low, high = self.task.command_period_s
         return self.steps + int(round(rng.uniform(low, high) / self.params.control_period_s))
+
+    def _next_waypoint(self, position_xy, rng):
+        """A target waypoint_distance_m away in a random direction, kept 0.5 m inside the terrain's edge."""
+        limit = self.task.terrain_size_m / 2 - 0.5
+        while True:
+            angle, distance = rng.uniform(-np.pi, np.pi), rng.uniform(*self.task.waypoint_distance_m)
+            target = position_xy + distance * np.array([np.cos(angle), np.sin(angle)])
+            if np.all(np.abs(target) <= limit):
+                break
+        self.waypoint = target
+        self.command = _unit_command(target - position_xy)
+
+    def _follow_waypoint(self):
+        position_xy = np.asarray(p.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)[0][:2])
+        if np.linalg.norm(self.waypoint - position_xy) < self.task.waypoint_radius_m:
+            self._next_waypoint(position_xy, self.np_random)
+        else:
+            self.command = _unit_command(self.waypoint - position_xy)
 
     def set_command(self, direction):
         """The operator's joystick: a new commanded rolling direction (any non-zero 2-vector)."""
@@ -363,6 +393,8 @@ class RockEnv(gymnasium.Env):
             angle = self.np_random.uniform(-np.pi, np.pi)
             self.command = np.array([np.cos(angle), np.sin(angle)])
             self.next_command_step = self._command_interval(self.np_random)
+        if self.waypoint is not None:
+            self._follow_waypoint()
         previous_action, previous_motor_velocity = self.last_action, self.last_motor_velocity
         self.last_action = a
         frame = self._frame()

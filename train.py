@@ -38,6 +38,12 @@ class TrainConfig:
     """Rollout length per robot per iteration (authors: 64); 32-128."""
     terrains: str = "rough,flat"
     """Comma-separated terrains, given to the robots in turn; rough teaches robustness, flat is 5x cheaper."""
+    command_modes: str = "direction"
+    """Comma-separated rock.TaskConfig command modes, given to the robots in turn like terrains: "direction" (the
+    authors': random directions) and "waypoints" (heading for random points, as the rectangle's operator does)."""
+    coast: bool = True
+    """Force the action to 0 for 100 of every 400 steps, as the authors trained (restarts from coasting); with
+    --no-coast every sample's action matters, which helps a short run on 2 cores."""
     randomize: bool = True
     """Domain randomisation (friction, masses, centres of mass, velocity-loop gain) in every robot."""
     reward: str = ""
@@ -69,6 +75,9 @@ class TrainConfig:
     clean actions the actor imitates before PPO starts; 0 is PPO from scratch (the authors'). 50k-300k."""
     warm_start_noise: float = 0.3
     """Std of the noise added to the demonstrated actions while collecting, so the data covers recoveries."""
+    critic_warmup_iterations: int = 0
+    """First PPO iterations that train only the critic, so the imitated actor is not moved by the advantages
+    of a value function that has not learnt yet; 0 (off) or 10-50 after a warm start."""
     hidden: str = "512,256,128"
     """Hidden layer sizes of actor and critic (the paper's)."""
     activation: str = "relu"
@@ -187,9 +196,8 @@ def _worker(conn, env_specs, max_steps):
     """One simulation process: steps its robots in turn, resets finished ones, returns stacked arrays."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)          # Ctrl-C is the trainer's to handle (checkpoint, close)
     torch.set_num_threads(1)
-    envs = [rock.RockEnv(terrain=terrain, randomize=randomize, reward_weights=weights)
-            for terrain, randomize, _, weights in env_specs]
-    obs = [env.reset(seed=seed)[0] for env, (_, _, seed, _) in zip(envs, env_specs)]
+    envs = [rock.RockEnv(**task) for task, _ in env_specs]
+    obs = [env.reset(seed=seed)[0] for env, (_, seed) in zip(envs, env_specs)]
     length, total = [0] * len(envs), [0.0] * len(envs)
     while True:
         command, actions = conn.recv()
@@ -224,7 +232,10 @@ class VecRock:
     def __init__(self, config: TrainConfig, seed_offset: int = 0):
         terrains = config.terrains.split(",")
         weights = reward_weights(config)
-        specs = [(terrains[i % len(terrains)], config.randomize, config.seed + 1000 * i + seed_offset, weights)
+        modes = config.command_modes.split(",")
+        specs = [({"terrain": terrains[i % len(terrains)], "command_mode": modes[i % len(modes)],
+                   "randomize": config.randomize, "reward_weights": weights,
+                   **({} if config.coast else {"coast_steps": 0})}, config.seed + 1000 * i + seed_offset)
                  for i in range(config.num_envs)]
         context = mp.get_context("spawn")
         self.shares = np.array_split(np.arange(config.num_envs), config.num_workers)
@@ -366,7 +377,8 @@ def train(config: TrainConfig) -> dict:
             for _ in range(config.epochs):
                 for index in torch.randperm(T * N).chunk(config.minibatches):
                     mean, value = model(b_obs[index])
-                    if config.desired_kl > 0:                                   # adaptive lr (rsl_rl)
+                    critic_only = iteration < config.critic_warmup_iterations
+                    if config.desired_kl > 0 and not critic_only:               # adaptive lr (rsl_rl)
                         with torch.no_grad():
                             std = model.log_std.exp()
                             kl = (torch.log(std / old_std) + (old_std ** 2 + (old_mean[index] - mean) ** 2)
@@ -380,6 +392,8 @@ def train(config: TrainConfig) -> dict:
                     loss, parts = ppo_loss(mean, model.log_std, value, b_act[index], b_logp[index], b_val[index],
                                            b_adv[index], b_ret[index], config.clip, config.value_coef,
                                            config.entropy_coef)
+                    if critic_only:
+                        loss = config.value_coef * ((value - b_ret[index]) ** 2).mean()
                     optimizer.zero_grad()
                     loss.backward()
                     nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)

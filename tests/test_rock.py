@@ -210,3 +210,28 @@ def test_smoke_projection_demo(tmp_path):
     out = projection_demo.run(plot=True, seconds=1.0, directions=2, out_dir=str(tmp_path))
     assert len(out["runs"]) == 2 and os.path.exists(out["plot"])
     assert out["runs"][0]["along_m"] > 0.1            # along its rolling direction it moves off at once
+
+
+def test_waypoint_commands_point_at_the_target_and_move_on_when_reached():
+    env = rock.RockEnv(terrain="flat", command_mode="waypoints", coast_steps=0)
+    try:
+        obs, info = env.reset(seed=4)
+        target = env.waypoint.copy()
+        distance = np.linalg.norm(target - info["position"][:2])
+        assert 1.0 <= distance <= 3.0 and np.all(np.abs(target) <= 2.0)
+        for _ in range(5):
+            obs, _, _, _, info = env.step(np.array([0.5]))
+            towards = (target - info["position"][:2]) / np.linalg.norm(target - info["position"][:2])
+            np.testing.assert_allclose(info["command"], towards, atol=1e-9)
+            np.testing.assert_allclose(obs[1:3], towards, atol=1e-6)          # the observed command is that one
+        position, quat = p.getBasePositionAndOrientation(env.robot, physicsClientId=env.client)
+        p.resetBasePositionAndOrientation(env.robot, [target[0] + 0.1, target[1], position[2]], quat,
+                                          physicsClientId=env.client)      # within the 0.2 m radius
+        obs, _, _, _, info = env.step(np.array([0.0]))
+        assert not np.array_equal(env.waypoint, target)
+        assert 1.0 <= np.linalg.norm(env.waypoint - info["position"][:2]) <= 3.0
+        assert env.next_command_step is None                                 # no timed resampling as well
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="command_mode='circle'"):
+        rock.RockEnv(command_mode="circle")

@@ -111,3 +111,14 @@ def test_reward_override_names_are_checked():
     assert train.reward_weights(train.TrainConfig(reward="misalignment=-20"))["misalignment"] == -20.0
     with pytest.raises(ValueError, match="speed"):
         train.reward_weights(train.TrainConfig(reward="speed=1"))
+
+
+def test_critic_warmup_leaves_the_actor_as_it_was(tmp_path):
+    torch.manual_seed(0)
+    initial = train.ActorCritic(init_std=0.5)        # the seed-0 network train() builds first
+    result = train.train(tiny(tmp_path, total_steps=64, critic_warmup_iterations=1, init_std=0.5))
+    state = torch.load(result["checkpoint"], weights_only=False)["model"]
+    for name, value in initial.state_dict().items():
+        if name.startswith("actor") or name == "log_std":
+            assert torch.equal(state[name], value), name
+    assert not torch.equal(state["critic.0.weight"], initial.state_dict()["critic.0.weight"])

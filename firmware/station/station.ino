@@ -48,7 +48,7 @@ void loop() {
   mode_was_down = mode_down;
   const float x = axis(PIN_JOY_X), y = axis(PIN_JOY_Y);
   if (sqrtf(x * x + y * y) > DEAD_ZONE) { direction[0] = x; direction[1] = y; }   // keep the last direction
-  const uint8_t send_mode = digitalRead(PIN_JUMP) == LOW ? ROCK_MODE_JUMP : mode;
+  const uint8_t send_mode = digitalRead(PIN_JUMP) == LOW ? (uint8_t)ROCK_MODE_JUMP : mode;
   uint8_t packet[ROCK_COMMAND_PACKET_BYTES];
   rock_pack_command(send_mode, direction[0], direction[1], sequence++, packet);
   esp_now_send(ROBOT_MAC, packet, sizeof(packet));
