@@ -167,6 +167,15 @@ def action_errors(policy, int8: Int8Policy, obs) -> dict:
     return {"mean_abs_error": float(error.mean()), "max_abs_error": float(error.max()), "samples": len(obs)}
 
 
+def input_step_error(policy, int8: Int8Policy, obs) -> float:
+    """Largest change of the float policy's action when only its input is quantised to the model's int8 input:
+    the part of the int8 error that no weight scheme can remove (a steep policy fails here, not in the weights)."""
+    obs = np.asarray(obs, np.float32)
+    stepped = (quantize(obs, int8.input_scale, int8.input_zero_point).astype(np.float32) - int8.input_zero_point) \
+        * int8.input_scale
+    return float(max(abs(policy(a)[0] - policy(b)[0]) for a, b in zip(obs, stepped)))
+
+
 def arena_bytes(model_bytes) -> int:
     """The tensor arena (bytes) TFLM on this host used for the model: its RecordingMicroAllocator's total, which
     it prints on the C stderr (captured here through a temporary file)."""
@@ -288,6 +297,8 @@ def main(checkpoint, episodes=20, station_mac="FF:FF:FF:FF:FF:FF"):
     int8 = Int8Policy(model_bytes)
     firmware = write_firmware(model_bytes, source=SHIPPED_MODEL, station_mac=station_mac)
     macs = mac_count(policy.model)
+    report["input_step_max_error"] = input_step_error(policy, int8, held_out)
+    print(f"float policy on int8-stepped inputs alone: max action change {report['input_step_max_error']:.4f}")
     print(f"model {len(model_bytes)} B, TFLM arena {firmware['arena_bytes']} B on this host, {macs} MACs, ops "
           f"{firmware['ops']}, host TFLM {host_inference_us(int8):.0f} us/inference; input scale "
           f"{int8.input_scale:.6f} zero point {int8.input_zero_point}")

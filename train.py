@@ -71,10 +71,20 @@ class TrainConfig:
     init_std: float = 1.0
     """Initial action standard deviation (actions are in [-1, 1]); 0.5-1."""
     warm_start_steps: int = 0
-    """Behaviour-cloning warm start: env steps driven by the projection controller (plus action noise), whose
-    clean actions the actor imitates before PPO starts; 0 is PPO from scratch (the authors'). 50k-300k."""
+    """Behaviour-cloning warm start: env steps driven by the projection teacher (teacher_ramp_rad, plus action
+    noise), whose clean actions the actor imitates before PPO starts; 0 is PPO from scratch (the authors'). 50k-300k."""
     warm_start_noise: float = 0.3
     """Std of the noise added to the demonstrated actions while collecting, so the data covers recoveries."""
+    imitation_coef: float = 0.0
+    """Weight of an imitation term that keeps the actor's mean near the projection controller's action on the
+    rollout's own states (behaviour-regularised PPO, as DAPG does with demonstrations); 0 is plain PPO. Steering
+    pays off seconds after the action, so its credit is weak in a short run and plain PPO erodes it; 0.3-3 keeps
+    it while PPO still moves the policy where its advantages are clear."""
+    teacher_ramp_rad: float = 0.5
+    """The warm start's and imitation term's teacher is the projection controller with its jump from +1 to -1 at
+    an angle error of +-pi made a ramp this wide (train.projection_actions); 0 keeps the jump. A network that
+    imitates the jump grows a slope so steep that the int8 input step alone moves its action by 0.09 (measured,
+    README); 0.5 rad (slope 2 per rad) keeps that at 0.013."""
     critic_warmup_iterations: int = 0
     """First PPO iterations that train only the critic, so the imitated actor is not moved by the advantages
     of a value function that has not learnt yet; 0 (off) or 10-50 after a warm start."""
@@ -152,18 +162,31 @@ def ppo_loss(mean, log_std, value, actions, old_log_prob, old_value, advantages,
     return loss, {"policy_loss": surrogate.item(), "value_loss": value_loss.item(), "entropy": entropy.item()}
 
 
-def collect_demonstrations(envs, obs, steps, noise, rng):
-    """Observations and the projection controller's actions on them, executing those actions plus noise."""
-    controllers = [rock.ProjectionController() for _ in range(len(obs))]
+def projection_actions(obs, ramp_rad=0.0) -> np.ndarray:
+    """rock.ProjectionController's action (kd = 0, so a pure function of the newest frame) for a batch (B, 45).
+
+    ramp_rad > 0 is the teacher for the warm start and the imitation term: the same, except that the jump from
+    +1 to -1 at e = +-pi becomes a ramp over the last ramp_rad on each side (|action| <= (pi - |e|) / ramp_rad)."""
+    col = {name: i for i, (name, _) in enumerate(rock.OBS_SPEC)}
+    motor = np.arctan2(obs[:, col["sin_motor_angle"]], obs[:, col["cos_motor_angle"]])                     # (B,)
+    theta = np.arctan2(obs[:, col["sin_projection_angle"]], obs[:, col["cos_projection_angle"]])            # (B,)
+    error = np.remainder(theta - motor + np.pi, 2 * np.pi) - np.pi
+    gain = rock.ProjectionController().kp
+    action = np.clip(gain * error / rock.ACTION_SCALE_RAD_S, -1.0, 1.0)                                  # (B,)
+    if ramp_rad > 0:
+        action = np.sign(error) * np.minimum(np.abs(action), (np.pi - np.abs(error)) / ramp_rad)
+    return action[:, None].astype(np.float32)                                                             # (B, 1)
+
+
+def collect_demonstrations(envs, obs, steps, noise, rng, ramp_rad=0.0):
+    """Observations and the projection teacher's actions on them, executing those actions plus noise."""
     all_obs, all_actions = [], []
     for _ in range(max(1, steps // len(obs))):
-        labels = np.stack([controller(o) for controller, o in zip(controllers, obs)])          # (N, 1)
+        labels = projection_actions(obs, ramp_rad)                                                      # (N, 1)
         executed = np.clip(labels + noise * rng.standard_normal(labels.shape), -1, 1).astype(np.float32)
-        (next_obs, _, terminated, truncated, _, _), _ = envs.step(executed)
+        (next_obs, _, _, _, _, _), _ = envs.step(executed)
         all_obs.append(obs)
         all_actions.append(labels)
-        for i in np.flatnonzero(np.logical_or(terminated, truncated)):
-            controllers[i].reset()
         obs = next_obs
     return np.concatenate(all_obs), np.concatenate(all_actions), obs
 
@@ -312,7 +335,8 @@ def train(config: TrainConfig) -> dict:
     if config.warm_start_steps and iteration == 0:
         t0 = time.time()
         demo_obs, demo_actions, obs = collect_demonstrations(envs, obs, config.warm_start_steps,
-                                                             config.warm_start_noise, np.random.default_rng(config.seed))
+                                                             config.warm_start_noise, np.random.default_rng(config.seed),
+                                                             config.teacher_ramp_rad)
         torch.set_num_threads(2)
         mse = behaviour_clone(model, demo_obs, demo_actions)
         steps_done += len(demo_obs)
@@ -369,6 +393,8 @@ def train(config: TrainConfig) -> dict:
             flat = lambda x: torch.as_tensor(x.reshape(T * N, *x.shape[2:]))     # noqa: E731
             b_obs, b_act, b_logp = flat(buf_obs), flat(buf_act), flat(buf["log_prob"])
             b_val, b_adv, b_ret = flat(buf["values"]), flat(advantages), flat(returns)
+            b_teacher = torch.as_tensor(projection_actions(b_obs.numpy(), config.teacher_ramp_rad)) \
+                if config.imitation_coef else None
             b_adv = (b_adv - b_adv.mean()) / (b_adv.std() + 1e-8)
             with torch.no_grad():
                 old_mean = model.actor(b_obs)
@@ -392,6 +418,8 @@ def train(config: TrainConfig) -> dict:
                     loss, parts = ppo_loss(mean, model.log_std, value, b_act[index], b_logp[index], b_val[index],
                                            b_adv[index], b_ret[index], config.clip, config.value_coef,
                                            config.entropy_coef)
+                    if b_teacher is not None:
+                        loss = loss + config.imitation_coef * ((mean.clamp(-1, 1) - b_teacher[index]) ** 2).mean()
                     if critic_only:
                         loss = config.value_coef * ((value - b_ret[index]) ** 2).mean()
                     optimizer.zero_grad()

@@ -83,3 +83,15 @@ def test_write_firmware_reads_the_models_own_parameters(tmp_path):
     assert open(written["model"]).read().count("0x") == len(model_bytes)
     with pytest.raises(ValueError, match="station_mac"):
         deploy.write_firmware(model_bytes, out_dir=str(tmp_path), station_mac="24:6F:28")
+
+
+def test_input_step_error_of_the_shipped_policy_is_small_and_of_a_step_is_large(shipped):
+    policy, int8, held_out = shipped
+    assert deploy.input_step_error(policy, int8, held_out) <= 0.05
+
+    class Step:                                           # a policy with a jump at 0.5 in its first input
+        def __call__(self, obs):
+            return np.array([1.0 if obs[0] >= 0.5 else -1.0])
+    obs = np.zeros((3, rock.OBS_SIZE), np.float32)
+    obs[:, 0] = [0.499, 0.2, 0.9]                         # 0.499 is stepped to 0.502: the action flips
+    assert deploy.input_step_error(Step(), int8, obs) == 2.0

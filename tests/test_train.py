@@ -122,3 +122,30 @@ def test_critic_warmup_leaves_the_actor_as_it_was(tmp_path):
         if name.startswith("actor") or name == "log_std":
             assert torch.equal(state[name], value), name
     assert not torch.equal(state["critic.0.weight"], initial.state_dict()["critic.0.weight"])
+
+
+def test_projection_actions_match_the_projection_controller():
+    rng = np.random.default_rng(3)
+    env = rock.RockEnv(terrain="flat", coast_steps=0)
+    try:
+        obs, _ = env.reset(seed=2)
+        batch = []
+        for _ in range(200):
+            obs, *_ = env.step(rng.uniform(-1, 1, 1))
+            batch.append(obs)
+    finally:
+        env.close()
+    batch = np.array(batch)
+    expected = np.array([rock.ProjectionController()(o) for o in batch])       # fresh, so kd plays no part
+    np.testing.assert_allclose(train.projection_actions(batch), expected, atol=1e-6)
+    assert 0.05 < np.mean(np.abs(expected) == 1.0) < 0.95                     # both saturated and linear cases
+    # The smooth teacher, by hand for motor angle 0 and projection angle e: kp e / 21 clipped, and within 0.5 rad
+    # of e = +-pi at most (pi - |e|) / 0.5 in size.
+    col = {name: i for i, (name, _) in enumerate(rock.OBS_SPEC)}
+    errors = np.array([0.2, -0.5, 2.0, np.pi - 0.25, np.pi - 0.05, -np.pi + 0.05])
+    frames = np.zeros((len(errors), rock.OBS_SIZE), np.float32)
+    frames[:, col["cos_motor_angle"]] = 1.0
+    frames[:, col["sin_projection_angle"]], frames[:, col["cos_projection_angle"]] = np.sin(errors), np.cos(errors)
+    smooth = train.projection_actions(frames, ramp_rad=0.5)[:, 0]
+    np.testing.assert_allclose(smooth, [4 / 21, -10 / 21, 1.0, 0.5, 0.1, -0.1], atol=1e-5)
+    np.testing.assert_allclose(train.projection_actions(frames)[3:, 0], [1.0, 1.0, -1.0], atol=1e-6)  # it jumps
