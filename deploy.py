@@ -292,7 +292,7 @@ def main(checkpoint, episodes=20, station_mac="FF:FF:FF:FF:FF:FF"):
         report[name] = {"bytes": len(model_bytes), **errors}
         print(f"{name:>22}: {len(model_bytes)} bytes, |int8 - float| mean {errors['mean_abs_error']:.4f} "
               f"max {errors['max_abs_error']:.4f} on {errors['samples']} held-out obs")
-    # Shipped: per-channel weights on equalised layers, the only variant within mean 0.01 / max 0.05 (README).
+    # Shipped: per-channel weights on equalised layers, the only variant that met max 0.05 for every policy so far.
     model_bytes = export_int8(policy, calibration, path=SHIPPED_MODEL, per_channel=True, equalize_alpha=0.5)
     int8 = Int8Policy(model_bytes)
     firmware = write_firmware(model_bytes, source=SHIPPED_MODEL, station_mac=station_mac)
