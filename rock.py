@@ -499,6 +499,16 @@ def reward_terms(velocity_xy, command, action, previous_action, motor_velocity, 
     return {name: weights[name] * value * dt for name, value in raw.items()}
 
 
+def projection_error(obs) -> np.ndarray:
+    """wrap(theta - q) in [-pi, pi) from a batch of observations (B, OBS_SIZE), newest frame: the angle the
+    pendulum must still turn to reach the projection angle (theta unwrapped to the nearest rotation)."""
+    obs = np.atleast_2d(obs)
+    col = {name: i for i, (name, _) in enumerate(OBS_SPEC)}
+    motor = np.arctan2(obs[:, col["sin_motor_angle"]], obs[:, col["cos_motor_angle"]])                     # (B,)
+    theta = np.arctan2(obs[:, col["sin_projection_angle"]], obs[:, col["cos_projection_angle"]])            # (B,)
+    return np.remainder(theta - motor + np.pi, 2 * np.pi) - np.pi
+
+
 class ProjectionController:
     """Paper eq. 1-2 tracked by a PD loop on the angle error, as a target motor velocity.
 
@@ -513,10 +523,7 @@ class ProjectionController:
         self.previous_error = None
 
     def __call__(self, obs) -> np.ndarray:
-        frame = dict(zip((name for name, _ in OBS_SPEC), np.asarray(obs)[:len(OBS_SPEC)]))
-        motor = math.atan2(frame["sin_motor_angle"], frame["cos_motor_angle"])
-        theta = math.atan2(frame["sin_projection_angle"], frame["cos_projection_angle"])
-        error = math.remainder(theta - motor, 2 * math.pi)
+        error = float(projection_error(np.asarray(obs, dtype=float))[0])
         rate = 0.0 if self.previous_error is None else math.remainder(error - self.previous_error, 2 * math.pi) / self.dt
         self.previous_error = error
         target = self.kp * error + self.kd * rate

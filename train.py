@@ -167,10 +167,7 @@ def projection_actions(obs, ramp_rad=0.0) -> np.ndarray:
 
     ramp_rad > 0 is the teacher for the warm start and the imitation term: the same, except that the jump from
     +1 to -1 at e = +-pi becomes a ramp over the last ramp_rad on each side (|action| <= (pi - |e|) / ramp_rad)."""
-    col = {name: i for i, (name, _) in enumerate(rock.OBS_SPEC)}
-    motor = np.arctan2(obs[:, col["sin_motor_angle"]], obs[:, col["cos_motor_angle"]])                     # (B,)
-    theta = np.arctan2(obs[:, col["sin_projection_angle"]], obs[:, col["cos_projection_angle"]])            # (B,)
-    error = np.remainder(theta - motor + np.pi, 2 * np.pi) - np.pi
+    error = rock.projection_error(obs)                                                                     # (B,)
     gain = rock.ProjectionController().kp
     action = np.clip(gain * error / rock.ACTION_SCALE_RAD_S, -1.0, 1.0)                                  # (B,)
     if ramp_rad > 0:
@@ -400,10 +397,10 @@ def train(config: TrainConfig) -> dict:
                 old_mean = model.actor(b_obs)
                 old_std = model.log_std.exp().detach().clone()
             parts_sum = {}
+            critic_only = iteration < config.critic_warmup_iterations
             for _ in range(config.epochs):
                 for index in torch.randperm(T * N).chunk(config.minibatches):
                     mean, value = model(b_obs[index])
-                    critic_only = iteration < config.critic_warmup_iterations
                     if config.desired_kl > 0 and not critic_only:               # adaptive lr (rsl_rl)
                         with torch.no_grad():
                             std = model.log_std.exp()
