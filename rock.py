@@ -537,12 +537,13 @@ def evaluate_tracking(controller, episodes: int = 10, seed: int = 50_001, terrai
 
     After settle_s following each new command: mean velocity along the command (m/s), mean absolute heading
     error of the velocity (deg, over samples moving faster than 2 cm/s), and the fraction of samples whose
-    velocity is within 30 deg of the command (a stopped robot is not)."""
+    velocity is within 30 deg of the command (a stopped robot is not). Per-episode means too, so that two
+    controllers on the same seeds can be compared episode by episode (examples/compare.py)."""
     env = RockEnv(params=params, terrain=terrain, randomize=randomize, coast_steps=0, episode_s=episode_s)
-    along, heading, within, moving, per_episode = [], [], [], [], []
+    along, heading, within, moving, per_episode, per_episode_heading = [], [], [], [], [], []
     try:
         for episode in range(episodes):
-            first = len(along)
+            first, first_heading = len(along), len(heading)
             obs, info = env.reset(seed=seed + episode)
             if hasattr(controller, "reset"):
                 controller.reset()
@@ -564,11 +565,14 @@ def evaluate_tracking(controller, episodes: int = 10, seed: int = 50_001, terrai
                 if speed > 0.02:
                     heading.append(angle)
             per_episode.append(float(np.mean(along[first:])) if len(along) > first else 0.0)
+            per_episode_heading.append(float(np.mean(heading[first_heading:])) if len(heading) > first_heading
+                                       else float("nan"))
     finally:
         env.close()
     return {"velocity_along_m_s": float(np.mean(along)), "heading_error_deg": float(np.mean(heading)),
             "velocity_along_standard_error": float(np.std(per_episode) / np.sqrt(max(1, len(per_episode) - 1))),
             "within_30deg": float(np.mean(within)), "moving_fraction": float(np.mean(moving)),
+            "per_episode_velocity_along_m_s": per_episode, "per_episode_heading_error_deg": per_episode_heading,
             "samples": len(along), "episodes": episodes, "terrain": terrain, "randomize": randomize}
 
 

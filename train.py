@@ -80,6 +80,10 @@ class TrainConfig:
     rollout's own states (behaviour-regularised PPO, as DAPG does with demonstrations); 0 is plain PPO. Steering
     pays off seconds after the action, so its credit is weak in a short run and plain PPO erodes it; 0.3-3 keeps
     it while PPO still moves the policy where its advantages are clear."""
+    imitation_end: float = 1.0
+    """The imitation weight falls linearly from imitation_coef at the first PPO iteration to imitation_coef times
+    this at the last (train.imitation_weight); 1 keeps it; 0.1-0.5 holds the cloned steering early and lets PPO
+    buy speed later."""
     teacher_ramp_rad: float = 0.5
     """The warm start's and imitation term's teacher is the projection controller with its jump from +1 to -1 at
     an angle error of +-pi made a ramp this wide (train.projection_actions); 0 keeps the jump. A network that
@@ -100,6 +104,17 @@ class TrainConfig:
     """Iterations between checkpoints (also written at the end and on Ctrl-C)."""
     resume: str = ""
     """A checkpoint to continue from."""
+
+    def __post_init__(self):
+        ranges = {"total_steps": (1, 1e9), "num_envs": (1, 4096), "num_workers": (1, self.num_envs),
+                  "steps_per_env": (1, 4096), "learning_rate": (1e-7, 1.0), "gamma": (0.0, 1.0),
+                  "gae_lambda": (0.0, 1.0), "clip": (0.01, 1.0), "epochs": (1, 100), "minibatches": (1, 4096), "init_std": (1e-3, 10.0),
+                  "warm_start_steps": (0, 1e9), "imitation_coef": (0.0, 100.0), "imitation_end": (0.0, 1.0),
+                  "teacher_ramp_rad": (0.0, math.pi), "critic_warmup_iterations": (0, 1e6)}
+        for name, (low, high) in ranges.items():
+            value = getattr(self, name)
+            if not low <= value <= high:                    # a NaN fails this too
+                raise ValueError(f"TrainConfig.{name} = {value!r} is outside the allowed range [{low}, {high}]")
 
 
 def hidden_sizes(config) -> tuple:
@@ -200,6 +215,13 @@ def behaviour_clone(model, obs, actions, epochs=20, batch=512, lr=1e-3) -> float
             optimizer.step()
     with torch.no_grad():
         return float(((model.actor(obs).clamp(-1, 1) - actions) ** 2).mean())
+
+
+def imitation_weight(config, iteration: int, iterations: int) -> float:
+    """The imitation term's weight at a PPO iteration (0-based): imitation_coef, times a linear ramp from 1 at the
+    first iteration to imitation_end at the last."""
+    progress = iteration / max(1, iterations - 1)
+    return config.imitation_coef * (1.0 - (1.0 - config.imitation_end) * min(1.0, progress))
 
 
 def reward_weights(config) -> dict:
@@ -398,6 +420,7 @@ def train(config: TrainConfig) -> dict:
                 old_std = model.log_std.exp().detach().clone()
             parts_sum = {}
             critic_only = iteration < config.critic_warmup_iterations
+            imitation = imitation_weight(config, iteration, iterations)
             for _ in range(config.epochs):
                 for index in torch.randperm(T * N).chunk(config.minibatches):
                     mean, value = model(b_obs[index])
@@ -416,7 +439,7 @@ def train(config: TrainConfig) -> dict:
                                            b_adv[index], b_ret[index], config.clip, config.value_coef,
                                            config.entropy_coef)
                     if b_teacher is not None:
-                        loss = loss + config.imitation_coef * ((mean.clamp(-1, 1) - b_teacher[index]) ** 2).mean()
+                        loss = loss + imitation * ((mean.clamp(-1, 1) - b_teacher[index]) ** 2).mean()
                     if critic_only:
                         loss = config.value_coef * ((value - b_ret[index]) ** 2).mean()
                     optimizer.zero_grad()

@@ -5,9 +5,12 @@
 
 Tracking: rock.evaluate_tracking on rough terrain with domain randomisation, seeds from 50001 (training seeds its
 robots with 1000 i + iteration offsets, all below 33000), mean velocity along the command +- its standard error over
-episodes. The rectangle: seeds 0-4 on flat ground (the robot's random start roll and pendulum angle change each
-run), the mean time of the completed runs and the mean cross-track RMS.
+episodes, and each policy minus the projection controller paired episode by episode on the same seeds. The
+rectangle: seeds 0-4 on flat ground (the robot's random start roll and pendulum angle change each run), the mean time
+of the completed runs and the mean cross-track RMS. --jobs 2 evaluates two controllers at a time.
 """
+import functools
+import multiprocessing
 import os
 import sys
 
@@ -27,24 +30,57 @@ def rectangle_summary(controller, seeds, terrain="flat") -> dict:
             "runs": runs}
 
 
-def run(controllers=None, episodes=20, seeds=range(5)) -> dict:
-    if controllers is None:
-        import deploy
-        import train
-        controllers = {"projection": rock.ProjectionController(), "policy": train.load_policy(train.SHIPPED_POLICY),
-                       "int8": deploy.Int8Policy(deploy.SHIPPED_MODEL)}
-    results = {}
-    for name, controller in controllers.items():
-        score = rock.evaluate_tracking(controller, episodes=episodes, terrain="rough", randomize=True)
-        course = rectangle_summary(controller, seeds)
-        results[name] = {**score, "rectangle": course}
+def evaluate(name, make_controller, episodes, seeds) -> tuple:
+    """One controller's tracking score and rectangle runs; make_controller() builds it (in a worker process)."""
+    controller = make_controller()
+    score = rock.evaluate_tracking(controller, episodes=episodes, terrain="rough", randomize=True)
+    return name, {**score, "rectangle": rectangle_summary(controller, seeds)}
+
+
+def paired_difference(results, name, baseline="projection") -> dict:
+    """name minus baseline, episode by episode on the same seeds: mean +- standard error of the differences.
+    Both meet the same terrain, dynamics and commands, so this is far tighter than the two rows' errors."""
+    out = {}
+    for key in ("per_episode_velocity_along_m_s", "per_episode_heading_error_deg"):
+        d = np.array(results[name][key]) - np.array(results[baseline][key])                     # (episodes,)
+        d = d[np.isfinite(d)]
+        out[key.removeprefix("per_episode_")] = (float(d.mean()), float(d.std() / np.sqrt(max(1, len(d) - 1))))
+    return out
+
+
+def shipped_controllers(checkpoint=None) -> dict:
+    import deploy
+    import train
+    chosen = {"projection": rock.ProjectionController,
+              "policy": functools.partial(train.load_policy, checkpoint or train.SHIPPED_POLICY)}
+    if checkpoint is None:
+        chosen["int8"] = functools.partial(deploy.Int8Policy, deploy.SHIPPED_MODEL)
+    return chosen
+
+
+def run(controllers=None, episodes=20, seeds=range(5), jobs=1) -> dict:
+    """controllers: name -> a function that builds the controller (picklable, for jobs > 1 processes)."""
+    controllers = controllers or shipped_controllers()
+    tasks = [(name, make, episodes, list(seeds)) for name, make in controllers.items()]
+    if jobs > 1:
+        with multiprocessing.get_context("spawn").Pool(jobs) as pool:
+            results = dict(pool.starmap(evaluate, tasks))
+    else:
+        results = dict(evaluate(*task) for task in tasks)
     print(f"| controller | v.d rough+DR (m/s), {episodes} episodes | heading error (deg) | within 30 deg | "
           "rectangle completed | mean time (s) | mean cross-track RMS (m) |")
     print("|---|---|---|---|---|---|---|")
     for name, r in results.items():
         c = r["rectangle"]
-        print(f"| {name} | {r['velocity_along_m_s']:.3f} +- {r['velocity_along_standard_error']:.3f} | {r['heading_error_deg']:.1f} | {r['within_30deg']:.2f} | "
+        print(f"| {name} | {r['velocity_along_m_s']:.3f} +- {r['velocity_along_standard_error']:.3f} | "
+              f"{r['heading_error_deg']:.1f} | {r['within_30deg']:.2f} | "
               f"{c['completed']} | {c['mean_time_s']} | {c['mean_cross_track_rms_m']} |")
+    for name in results:
+        if name != "projection" and "projection" in results:
+            d = paired_difference(results, name)
+            (dv, sv), (dh, sh) = d["velocity_along_m_s"], d["heading_error_deg"]
+            print(f"{name} - projection, paired over the same {episodes} episodes: v.d {dv:+.4f} +- {sv:.4f} m/s, "
+                  f"heading {dh:+.2f} +- {sh:.2f} deg")
     return results
 
 
@@ -54,15 +90,12 @@ if __name__ == "__main__":
     parser.add_argument("checkpoint", nargs="?", help="a checkpoint instead of the shipped policy and int8 model")
     parser.add_argument("--episodes", type=int, default=20, help="tracking episodes per controller")
     parser.add_argument("--only", default="", help="comma-separated subset of projection,policy,int8")
+    parser.add_argument("--jobs", type=int, default=1, help="controllers evaluated in parallel processes (one per core)")
     args = parser.parse_args()
-    if args.checkpoint:
-        import train
-        chosen = {"projection": rock.ProjectionController(), "policy": train.load_policy(args.checkpoint)}
-    else:
-        import deploy
-        import train
-        chosen = {"projection": rock.ProjectionController(), "policy": train.load_policy(train.SHIPPED_POLICY),
-                  "int8": deploy.Int8Policy(deploy.SHIPPED_MODEL)}
+    chosen = shipped_controllers(args.checkpoint)
     if args.only:
+        unknown = set(args.only.split(",")) - set(chosen)
+        if unknown:
+            parser.error(f"--only {args.only}: {sorted(unknown)} not among {sorted(chosen)}")
         chosen = {name: chosen[name] for name in args.only.split(",")}
-    run(chosen, episodes=args.episodes)
+    run(chosen, episodes=args.episodes, jobs=args.jobs)

@@ -3,6 +3,7 @@ import os
 import sys
 
 import numpy as np
+import pytest
 import pybullet as p
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
@@ -51,5 +52,18 @@ def test_teleop_keys_to_direction():
 def test_smoke_compare():
     import compare
     import rock
-    results = compare.run({"projection": rock.ProjectionController()}, episodes=1, seeds=[0])
+    results = compare.run({"projection": rock.ProjectionController}, episodes=1, seeds=[0])
     assert results["projection"]["rectangle"]["completed"] in ("0/1", "1/1")
+
+
+def test_paired_difference_by_hand():
+    import compare
+    results = {"projection": {"per_episode_velocity_along_m_s": [0.1, 0.2, 0.3],
+                              "per_episode_heading_error_deg": [60.0, float("nan"), 50.0]},
+               "policy": {"per_episode_velocity_along_m_s": [0.2, 0.2, 0.5],
+                          "per_episode_heading_error_deg": [50.0, 40.0, 40.0]}}
+    d = compare.paired_difference(results, "policy")
+    # differences 0.1, 0.0, 0.2: mean 0.1, population std sqrt(2/300) = 0.08165, / sqrt(2) = 0.05774
+    assert d["velocity_along_m_s"] == pytest.approx((0.1, 0.057735), abs=1e-6)
+    # the episode without a moving sample drops out: -10, -10 -> mean -10, spread 0
+    assert d["heading_error_deg"] == pytest.approx((-10.0, 0.0))

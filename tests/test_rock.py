@@ -184,6 +184,10 @@ def test_projection_controller_tracks_on_flat_ground():
     score = rock.evaluate_tracking(rock.ProjectionController(), episodes=2, seed=0, terrain="flat", randomize=False)
     assert score["velocity_along_m_s"] > 0.2
     assert score["heading_error_deg"] < 60
+    per_episode = score["per_episode_velocity_along_m_s"]
+    assert len(per_episode) == 2 and len(score["per_episode_heading_error_deg"]) == 2
+    # equal-length episodes on flat ground: the sample mean is the mean of the episode means
+    assert np.mean(per_episode) == pytest.approx(score["velocity_along_m_s"], rel=0.02)
 
 
 def test_smoke_rectangle_projection(tmp_path):

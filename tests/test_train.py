@@ -149,3 +149,18 @@ def test_projection_actions_match_the_projection_controller():
     smooth = train.projection_actions(frames, ramp_rad=0.5)[:, 0]
     np.testing.assert_allclose(smooth, [4 / 21, -10 / 21, 1.0, 0.5, 0.1, -0.1], atol=1e-5)
     np.testing.assert_allclose(train.projection_actions(frames)[3:, 0], [1.0, 1.0, -1.0], atol=1e-6)  # it jumps
+
+
+def test_imitation_weight_falls_linearly_to_its_end_fraction():
+    config = train.TrainConfig(imitation_coef=2.0, imitation_end=0.2)
+    # 11 iterations: 2.0 at the first, 2.0 * 0.2 = 0.4 at the last, 2.0 * (1 - 0.8 * 0.5) = 1.2 half way
+    assert [round(train.imitation_weight(config, k, 11), 9) for k in (0, 5, 10)] == [2.0, 1.2, 0.4]
+    assert train.imitation_weight(train.TrainConfig(imitation_coef=1.5), 7, 11) == 1.5      # default end: constant
+    assert train.imitation_weight(config, 0, 1) == 2.0                                        # one iteration
+
+
+@pytest.mark.parametrize("field, value", [("imitation_end", 1.5), ("gamma", float("nan")), ("num_workers", 9),
+                                          ("teacher_ramp_rad", -0.1), ("total_steps", 0)])
+def test_bad_config_values_name_the_field_and_its_range(field, value):
+    with pytest.raises(ValueError, match=rf"TrainConfig\.{field} = .* outside the allowed range \["):
+        train.TrainConfig(num_envs=8, **{field: value})
