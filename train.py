@@ -84,6 +84,10 @@ class TrainConfig:
     """The imitation weight falls linearly from imitation_coef at the first PPO iteration to imitation_coef times
     this at the last (train.imitation_weight); 1 keeps it; 0.1-0.5 holds the cloned steering early and lets PPO
     buy speed later."""
+    imitation_rough: float = 1.0
+    """The imitation weight on rough-ground robots as a fraction of the flat ones': the projection controller
+    steers well on flat ground (the rectangle) and is slow on rough ground, where plain PPO doubled its speed;
+    0.1-0.5 keeps the teacher where it is good. 1 treats both alike."""
     teacher_ramp_rad: float = 0.5
     """The warm start's and imitation term's teacher is the projection controller with its jump from +1 to -1 at
     an angle error of +-pi made a ramp this wide (train.projection_actions); 0 keeps the jump. A network that
@@ -108,9 +112,10 @@ class TrainConfig:
     def __post_init__(self):
         ranges = {"total_steps": (1, 1e9), "num_envs": (1, 4096), "num_workers": (1, self.num_envs),
                   "steps_per_env": (1, 4096), "learning_rate": (1e-7, 1.0), "gamma": (0.0, 1.0),
-                  "gae_lambda": (0.0, 1.0), "clip": (0.01, 1.0), "epochs": (1, 100), "minibatches": (1, 4096), "init_std": (1e-3, 10.0),
-                  "warm_start_steps": (0, 1e9), "imitation_coef": (0.0, 100.0), "imitation_end": (0.0, 1.0),
-                  "teacher_ramp_rad": (0.0, math.pi), "critic_warmup_iterations": (0, 1e6)}
+                  "gae_lambda": (0.0, 1.0), "clip": (0.01, 1.0), "epochs": (1, 100), "minibatches": (1, 4096),
+                  "init_std": (1e-3, 10.0), "warm_start_steps": (0, 1e9), "imitation_coef": (0.0, 100.0),
+                  "imitation_end": (0.0, 1.0), "imitation_rough": (0.0, 1.0), "teacher_ramp_rad": (0.0, math.pi),
+                  "critic_warmup_iterations": (0, 1e6)}
         for name, (low, high) in ranges.items():
             value = getattr(self, name)
             if not low <= value <= high:                    # a NaN fails this too
@@ -224,6 +229,11 @@ def imitation_weight(config, iteration: int, iterations: int) -> float:
     return config.imitation_coef * (1.0 - (1.0 - config.imitation_end) * min(1.0, progress))
 
 
+def robot_imitation_weights(config, terrains) -> np.ndarray:
+    """Each robot's factor on the imitation term: 1 on flat ground, imitation_rough elsewhere."""
+    return np.array([1.0 if terrain == "flat" else config.imitation_rough for terrain in terrains], np.float32)
+
+
 def reward_weights(config) -> dict:
     weights = dict(rock.TaskConfig().reward_weights)
     for item in filter(None, config.reward.split(",")):
@@ -275,7 +285,8 @@ class VecRock:
         terrains = config.terrains.split(",")
         weights = reward_weights(config)
         modes = config.command_modes.split(",")
-        specs = [({"terrain": terrains[i % len(terrains)], "command_mode": modes[i % len(modes)],
+        self.terrains = [terrains[i % len(terrains)] for i in range(config.num_envs)]
+        specs = [({"terrain": self.terrains[i], "command_mode": modes[i % len(modes)],
                    "randomize": config.randomize, "reward_weights": weights,
                    **({} if config.coast else {"coast_steps": 0})}, config.seed + 1000 * i + seed_offset)
                  for i in range(config.num_envs)]
@@ -351,6 +362,7 @@ def train(config: TrainConfig) -> dict:
     start = time.time()                                      # wall time counts the warm start too
     envs = VecRock(config, seed_offset=iteration)            # a resumed run gets fresh, different robots
     obs = envs.observations()
+    robot_imitation = robot_imitation_weights(config, envs.terrains)                              # (N,)
     if config.warm_start_steps and iteration == 0:
         t0 = time.time()
         demo_obs, demo_actions, obs = collect_demonstrations(envs, obs, config.warm_start_steps,
@@ -414,6 +426,7 @@ def train(config: TrainConfig) -> dict:
             b_val, b_adv, b_ret = flat(buf["values"]), flat(advantages), flat(returns)
             b_teacher = torch.as_tensor(projection_actions(b_obs.numpy(), config.teacher_ramp_rad)) \
                 if config.imitation_coef else None
+            b_imitation = torch.as_tensor(np.tile(robot_imitation, T))          # (T * N,), rows are t * N + robot
             b_adv = (b_adv - b_adv.mean()) / (b_adv.std() + 1e-8)
             with torch.no_grad():
                 old_mean = model.actor(b_obs)
@@ -439,7 +452,8 @@ def train(config: TrainConfig) -> dict:
                                            b_adv[index], b_ret[index], config.clip, config.value_coef,
                                            config.entropy_coef)
                     if b_teacher is not None:
-                        loss = loss + imitation * ((mean.clamp(-1, 1) - b_teacher[index]) ** 2).mean()
+                        squared = ((mean.clamp(-1, 1) - b_teacher[index]) ** 2).squeeze(-1)       # (B,)
+                        loss = loss + imitation * (b_imitation[index] * squared).mean()
                     if critic_only:
                         loss = config.value_coef * ((value - b_ret[index]) ** 2).mean()
                     optimizer.zero_grad()

@@ -164,3 +164,11 @@ def test_imitation_weight_falls_linearly_to_its_end_fraction():
 def test_bad_config_values_name_the_field_and_its_range(field, value):
     with pytest.raises(ValueError, match=rf"TrainConfig\.{field} = .* outside the allowed range \["):
         train.TrainConfig(num_envs=8, **{field: value})
+
+
+def test_rough_robots_get_the_rough_imitation_factor():
+    config = train.TrainConfig(imitation_rough=0.2)
+    weights = train.robot_imitation_weights(config, ["rough", "flat", "rough", "flat"])
+    assert weights.tolist() == pytest.approx([0.2, 1.0, 0.2, 1.0])
+    # the training batch is flattened from (T, N) as row t * N + robot, so np.tile(weights, T) follows the robots
+    assert np.tile(weights, 3).reshape(3, 4)[:, 0].tolist() == pytest.approx([0.2] * 3)
