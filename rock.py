@@ -39,6 +39,7 @@ OBS_HISTORY = 3
 """Frames per observation, newest first: obs = [frame(t), frame(t-1), frame(t-2)] (time-major, 3 x 15 = 45)."""
 OBS_SIZE = len(OBS_SPEC) * OBS_HISTORY
 OBS_SCALES = np.array([scale for _, scale in OBS_SPEC])
+OBS_INDEX = {name: i for i, (name, _) in enumerate(OBS_SPEC)}          # name -> column of the newest frame
 
 
 @dataclass
@@ -502,8 +503,7 @@ def reward_terms(velocity_xy, command, action, previous_action, motor_velocity, 
 def projection_error(obs) -> np.ndarray:
     """wrap(theta - q) in [-pi, pi) from a batch of observations (B, OBS_SIZE), newest frame: the angle the
     pendulum must still turn to reach the projection angle (theta unwrapped to the nearest rotation)."""
-    obs = np.atleast_2d(obs)
-    col = {name: i for i, (name, _) in enumerate(OBS_SPEC)}
+    obs, col = np.atleast_2d(obs), OBS_INDEX
     motor = np.arctan2(obs[:, col["sin_motor_angle"]], obs[:, col["cos_motor_angle"]])                     # (B,)
     theta = np.arctan2(obs[:, col["sin_projection_angle"]], obs[:, col["cos_projection_angle"]])            # (B,)
     return np.remainder(theta - motor + np.pi, 2 * np.pi) - np.pi

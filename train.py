@@ -226,7 +226,7 @@ def imitation_weight(config, iteration: int, iterations: int) -> float:
     """The imitation term's weight at a PPO iteration (0-based): imitation_coef, times a linear ramp from 1 at the
     first iteration to imitation_end at the last."""
     progress = iteration / max(1, iterations - 1)
-    return config.imitation_coef * (1.0 - (1.0 - config.imitation_end) * min(1.0, progress))
+    return config.imitation_coef * (1.0 - (1.0 - config.imitation_end) * progress)
 
 
 def robot_imitation_weights(config, terrains) -> np.ndarray:

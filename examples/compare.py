@@ -39,7 +39,8 @@ def evaluate(name, make_controller, episodes, seeds) -> tuple:
 
 def paired_difference(results, name, baseline="projection") -> dict:
     """name minus baseline, episode by episode on the same seeds: mean +- standard error of the differences.
-    Both meet the same terrain, dynamics and commands, so this is far tighter than the two rows' errors."""
+    Both meet the same terrain, dynamics and commands, so it is tighter than the two rows' errors combined (on 200
+    episodes by about a third: the chaotic closed loop soon makes two runs of one seed differ)."""
     out = {}
     for key in ("per_episode_velocity_along_m_s", "per_episode_heading_error_deg"):
         d = np.array(results[name][key]) - np.array(results[baseline][key])                     # (episodes,)
@@ -90,7 +91,8 @@ if __name__ == "__main__":
     parser.add_argument("checkpoint", nargs="?", help="a checkpoint instead of the shipped policy and int8 model")
     parser.add_argument("--episodes", type=int, default=20, help="tracking episodes per controller")
     parser.add_argument("--only", default="", help="comma-separated subset of projection,policy,int8")
-    parser.add_argument("--jobs", type=int, default=1, help="controllers evaluated in parallel processes (one per core)")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="controllers evaluated in parallel processes (one per core)")
     args = parser.parse_args()
     chosen = shipped_controllers(args.checkpoint)
     if args.only:

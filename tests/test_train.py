@@ -141,7 +141,7 @@ def test_projection_actions_match_the_projection_controller():
     assert 0.05 < np.mean(np.abs(expected) == 1.0) < 0.95                     # both saturated and linear cases
     # The smooth teacher, by hand for motor angle 0 and projection angle e: kp e / 21 clipped, and within 0.5 rad
     # of e = +-pi at most (pi - |e|) / 0.5 in size.
-    col = {name: i for i, (name, _) in enumerate(rock.OBS_SPEC)}
+    col = rock.OBS_INDEX
     errors = np.array([0.2, -0.5, 2.0, np.pi - 0.25, np.pi - 0.05, -np.pi + 0.05])
     frames = np.zeros((len(errors), rock.OBS_SIZE), np.float32)
     frames[:, col["cos_motor_angle"]] = 1.0
