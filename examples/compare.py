@@ -3,9 +3,10 @@
     python examples/compare.py                         # shipped policy and int8 model
     python examples/compare.py runs/ship/checkpoint.pt # another checkpoint (float only)
 
-Tracking: rock.evaluate_tracking on rough terrain with domain randomisation, seeds from 50001 (training seeds its
-robots with 1000 i + iteration offsets, all below 33000), mean velocity along the command +- its standard error over
-episodes, and each policy minus the projection controller paired episode by episode on the same seeds. The
+Tracking: rock.evaluate_tracking on rough terrain with domain randomisation, seeds from --first-seed (50001; training
+resets robot i first with seed + 1000 i, plus the iteration on a resume, so 64 robots reach up to about 64000, on
+flat ground for two robots in three; 70001 on is clear of every run's), mean velocity along the command +- its
+standard error over episodes, and each policy minus the projection controller paired episode by episode on the same seeds. The
 rectangle: seeds 0-4 on flat ground (the robot's random start roll and pendulum angle change each run), the mean time
 of the completed runs and the mean cross-track RMS. --jobs 2 evaluates two controllers at a time.
 """
@@ -30,10 +31,10 @@ def rectangle_summary(controller, seeds, terrain="flat") -> dict:
             "runs": runs}
 
 
-def evaluate(name, make_controller, episodes, seeds) -> tuple:
+def evaluate(name, make_controller, episodes, seeds, first_seed=50_001) -> tuple:
     """One controller's tracking score and rectangle runs; make_controller() builds it (in a worker process)."""
     controller = make_controller()
-    score = rock.evaluate_tracking(controller, episodes=episodes, terrain="rough", randomize=True)
+    score = rock.evaluate_tracking(controller, episodes=episodes, seed=first_seed, terrain="rough", randomize=True)
     return name, {**score, "rectangle": rectangle_summary(controller, seeds)}
 
 
@@ -59,16 +60,17 @@ def shipped_controllers(checkpoint=None) -> dict:
     return chosen
 
 
-def run(controllers=None, episodes=20, seeds=range(5), jobs=1) -> dict:
-    """controllers: name -> a function that builds the controller (picklable, for jobs > 1 processes)."""
+def run(controllers=None, episodes=20, seeds=range(5), jobs=1, first_seed=50_001) -> dict:
+    """controllers: name -> a function that builds the controller (picklable, for jobs > 1 processes).
+    Tracking episodes use seeds first_seed .. first_seed + episodes - 1; the rectangle, seeds."""
     controllers = controllers or shipped_controllers()
-    tasks = [(name, make, episodes, list(seeds)) for name, make in controllers.items()]
+    tasks = [(name, make, episodes, list(seeds), first_seed) for name, make in controllers.items()]
     if jobs > 1:
         with multiprocessing.get_context("spawn").Pool(jobs) as pool:
             results = dict(pool.starmap(evaluate, tasks))
     else:
         results = dict(evaluate(*task) for task in tasks)
-    print(f"| controller | v.d rough+DR (m/s), {episodes} episodes | heading error (deg) | within 30 deg | "
+    print(f"| controller | v.d rough+DR (m/s), {episodes} episodes from seed {first_seed} | heading error (deg) | within 30 deg | "
           "rectangle completed | mean time (s) | mean cross-track RMS (m) |")
     print("|---|---|---|---|---|---|---|")
     for name, r in results.items():
@@ -93,11 +95,15 @@ if __name__ == "__main__":
     parser.add_argument("--only", default="", help="comma-separated subset of projection,policy,int8")
     parser.add_argument("--jobs", type=int, default=1,
                         help="controllers evaluated in parallel processes (one per core)")
+    parser.add_argument("--first-seed", type=int, default=50_001,
+                        help="seed of the first tracking episode (50001; 70001 and above no training run has used)")
     args = parser.parse_args()
+    if args.episodes < 1:
+        parser.error(f"--episodes {args.episodes}: must be at least 1")
     chosen = shipped_controllers(args.checkpoint)
     if args.only:
         unknown = set(args.only.split(",")) - set(chosen)
         if unknown:
             parser.error(f"--only {args.only}: {sorted(unknown)} not among {sorted(chosen)}")
         chosen = {name: chosen[name] for name in args.only.split(",")}
-    run(chosen, episodes=args.episodes, jobs=args.jobs)
+    run(chosen, episodes=args.episodes, jobs=args.jobs, first_seed=args.first_seed)

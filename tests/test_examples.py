@@ -52,8 +52,12 @@ def test_teleop_keys_to_direction():
 def test_smoke_compare():
     import compare
     import rock
-    results = compare.run({"projection": rock.ProjectionController}, episodes=1, seeds=[0])
+    results = compare.run({"projection": rock.ProjectionController}, episodes=1, seeds=[0], first_seed=70_001)
     assert results["projection"]["rectangle"]["completed"] in ("0/1", "1/1")
+    alone = rock.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=70_001)   # first_seed reaches it
+    assert results["projection"]["per_episode_velocity_along_m_s"] == alone["per_episode_velocity_along_m_s"]
+    other = rock.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=50_001)
+    assert other["per_episode_velocity_along_m_s"] != alone["per_episode_velocity_along_m_s"]
 
 
 def test_paired_difference_by_hand():
