@@ -3,12 +3,13 @@
     python examples/compare.py                         # shipped policy and int8 model
     python examples/compare.py runs/ship/checkpoint.pt # another checkpoint (float only)
 
-Tracking: rock.evaluate_tracking on rough terrain with domain randomisation, seeds from --first-seed (50001; training
-resets robot i first with seed + 1000 i, plus the iteration on a resume, so 64 robots reach up to about 64000, on
-flat ground for two robots in three; 70001 on is clear of every run's), mean velocity along the command +- its
-standard error over episodes, and each policy minus the projection controller paired episode by episode on the same seeds. The
-rectangle: seeds 0-4 on flat ground (the robot's random start roll and pendulum angle change each run), the mean time
-of the completed runs and the mean cross-track RMS. --jobs 2 evaluates two controllers at a time.
+Tracking: rock.evaluate_tracking on rough terrain with domain randomisation, seeds from --first-seed (50001;
+training resets robot i first with seed + 1000 i, plus the iteration on a resume, so 64 robots reach up to about
+64000; 70001 on is clear of every run's), mean velocity along the command +-
+its standard error over episodes, and each policy minus the projection controller paired episode by episode on the
+same seeds. The rectangle: seeds 0-4 on flat ground (--rectangle-seeds N: 0 to N-1; the robot's random start roll
+and pendulum angle change each run), the mean time of the completed runs and the mean cross-track RMS. --jobs 2
+evaluates two controllers at a time.
 """
 import functools
 import multiprocessing
@@ -97,7 +98,10 @@ if __name__ == "__main__":
                         help="controllers evaluated in parallel processes (one per core)")
     parser.add_argument("--first-seed", type=int, default=50_001,
                         help="seed of the first tracking episode (50001; 70001 and above no training run has used)")
+    parser.add_argument("--rectangle-seeds", type=int, default=5, help="rectangle runs per controller, seeds 0..N-1")
     args = parser.parse_args()
+    if args.rectangle_seeds < 1:
+        parser.error(f"--rectangle-seeds {args.rectangle_seeds}: must be at least 1")
     if args.episodes < 1:
         parser.error(f"--episodes {args.episodes}: must be at least 1")
     chosen = shipped_controllers(args.checkpoint)
@@ -106,4 +110,4 @@ if __name__ == "__main__":
         if unknown:
             parser.error(f"--only {args.only}: {sorted(unknown)} not among {sorted(chosen)}")
         chosen = {name: chosen[name] for name in args.only.split(",")}
-    run(chosen, episodes=args.episodes, jobs=args.jobs, first_seed=args.first_seed)
+    run(chosen, episodes=args.episodes, seeds=range(args.rectangle_seeds), jobs=args.jobs, first_seed=args.first_seed)
