@@ -29,6 +29,8 @@ def rectangle_summary(controller, seeds, terrain="flat") -> dict:
     return {"completed": f"{len(done)}/{len(runs)}",
             "mean_time_s": round(float(np.mean([r["time_s"] for r in done])), 1) if done else None,
             "mean_cross_track_rms_m": round(float(np.mean([r["cross_track_rms_m"] for r in runs])), 3),
+            "mean_cross_track_rms_straights_m": round(float(np.nanmean([r["cross_track_rms_straights_m"] or np.nan
+                                                                         for r in runs])), 3),
             "runs": runs}
 
 
@@ -71,14 +73,17 @@ def run(controllers=None, episodes=20, seeds=range(5), jobs=1, first_seed=50_001
             results = dict(pool.starmap(evaluate, tasks))
     else:
         results = dict(evaluate(*task) for task in tasks)
-    print(f"| controller | v.d rough+DR (m/s), {episodes} episodes from seed {first_seed} | heading error (deg) | within 30 deg | "
-          "rectangle completed | mean time (s) | mean cross-track RMS (m) |")
+    print(f"| controller | v.d rough+DR (m/s), {episodes} episodes from seed {first_seed} | heading error (deg) | "
+          "within 30 deg | rectangle completed | mean time (s) | mean cross-track RMS (m) |")
     print("|---|---|---|---|---|---|---|")
     for name, r in results.items():
         c = r["rectangle"]
         print(f"| {name} | {r['velocity_along_m_s']:.3f} +- {r['velocity_along_standard_error']:.3f} | "
               f"{r['heading_error_deg']:.1f} | {r['within_30deg']:.2f} | "
               f"{c['completed']} | {c['mean_time_s']} | {c['mean_cross_track_rms_m']} |")
+    straights = (f"{name} {r['rectangle']['mean_cross_track_rms_straights_m']} m" for name, r in results.items())
+    print(f"rectangle cross-track RMS on the straights (farther than {rectangle.CORNER_ZONE_M} m from every corner): "
+          + ", ".join(straights))
     for name in results:
         if name != "projection" and "projection" in results:
             d = paired_difference(results, name)

@@ -16,6 +16,7 @@ import rock  # noqa: E402
 
 CORNERS = np.array([[-1.5, -1.0], [1.5, -1.0], [1.5, 1.0], [-1.5, 1.0]])   # 3 m x 2 m, centred on the terrain
 SWITCH_RADIUS_M = 0.2
+CORNER_ZONE_M = 0.5          # path points this close to a corner count as turning, the rest as the straights
 
 
 def cross_track_m(points, corners=CORNERS) -> np.ndarray:
@@ -25,6 +26,11 @@ def cross_track_m(points, corners=CORNERS) -> np.ndarray:
         t = np.clip(((points - a) @ (b - a)) / ((b - a) @ (b - a)), 0.0, 1.0)
         distances.append(np.linalg.norm(points - (a + t[:, None] * (b - a)), axis=1))
     return np.min(distances, axis=0)
+
+
+def on_straights(points, corners=CORNERS, zone_m=CORNER_ZONE_M) -> np.ndarray:
+    """True for each point (N, 2) farther than zone_m from every corner: where the robot should run along an edge."""
+    return np.min(np.linalg.norm(points[:, None, :] - corners[None], axis=2), axis=1) > zone_m
 
 
 def make_controller(controller):
@@ -69,13 +75,16 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
         env.close()
     path = np.array(path)
     errors = cross_track_m(path)
+    straight = errors[on_straights(path)]
     perimeter = 2 * (3.0 + 2.0)
     result = {"controller": name, "terrain": terrain, "completed": completed, "time_s": round(time_s, 2),
               "mean_speed_m_s": round(perimeter / time_s, 4) if completed else 0.0,
               "path_length_m": round(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), 3),
               "corners_reached": target - 1 + completed,
               "cross_track_rms_m": round(float(np.sqrt(np.mean(errors ** 2))), 4),
-              "cross_track_max_m": round(float(errors.max()), 4)}
+              "cross_track_max_m": round(float(errors.max()), 4),
+              "cross_track_rms_straights_m":
+                  round(float(np.sqrt(np.mean(straight ** 2))), 4) if len(straight) else None}
     print(result)
     if plot:
         import matplotlib

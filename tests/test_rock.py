@@ -201,6 +201,9 @@ def test_cross_track_by_hand():
     import rectangle
     points = np.array([[0.0, -1.0], [0.0, 0.0], [2.0, -1.0], [-1.5, 1.5]])
     assert np.allclose(rectangle.cross_track_m(points), [0.0, 1.0, 0.5, 0.5])
+    # corners at (+-1.5, +-1): 1.5, 0.14, exactly 0.5 and 0.6 m from the nearest one
+    along = np.array([[0.0, -1.0], [1.4, -0.9], [1.0, -1.0], [0.9, -1.0]])
+    assert rectangle.on_straights(along).tolist() == [True, False, False, True]
 
 
 def test_smoke_benchmark():
