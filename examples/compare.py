@@ -5,11 +5,10 @@
 
 Tracking: rock.evaluate_tracking on rough terrain with domain randomisation, seeds from --first-seed (50001;
 training resets robot i first with seed + 1000 i, plus the iteration on a resume, so 64 robots reach up to about
-64000; 70001 on is clear of every run's), mean velocity along the command +-
-its standard error over episodes, and each policy minus the projection controller paired episode by episode on the
-same seeds. The rectangle: seeds 0-4 on flat ground (--rectangle-seeds N: 0 to N-1; the robot's random start roll
-and pendulum angle change each run), the mean time of the completed runs and the mean cross-track RMS. --jobs 2
-evaluates two controllers at a time.
+64000; 70001 on is clear of every run's), mean velocity along the command +- its standard error over episodes, and
+each policy minus the projection controller paired episode by episode on the same seeds. The rectangle: seeds 0-4 on
+flat ground (--rectangle-seeds N: 0 to N-1; the robot's random start roll and pendulum angle change each run), the
+mean time of the completed runs and the mean cross-track RMS. --jobs 2 evaluates two controllers at a time.
 """
 import functools
 import multiprocessing
@@ -29,7 +28,7 @@ def rectangle_summary(controller, seeds, terrain="flat") -> dict:
     return {"completed": f"{len(done)}/{len(runs)}",
             "mean_time_s": round(float(np.mean([r["time_s"] for r in done])), 1) if done else None,
             "mean_cross_track_rms_m": round(float(np.mean([r["cross_track_rms_m"] for r in runs])), 3),
-            "mean_cross_track_rms_straights_m": round(float(np.nanmean([r["cross_track_rms_straights_m"] or np.nan
+            "mean_cross_track_rms_straights_m": round(float(np.nanmean([r["cross_track_rms_straights_m"]
                                                                          for r in runs])), 3),
             "runs": runs}
 

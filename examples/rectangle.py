@@ -83,8 +83,8 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
               "corners_reached": target - 1 + completed,
               "cross_track_rms_m": round(float(np.sqrt(np.mean(errors ** 2))), 4),
               "cross_track_max_m": round(float(errors.max()), 4),
-              "cross_track_rms_straights_m":
-                  round(float(np.sqrt(np.mean(straight ** 2))), 4) if len(straight) else None}
+              "cross_track_rms_straights_m":                  # nan if the path never left the corners
+                  round(float(np.sqrt(np.mean(straight ** 2))), 4) if len(straight) else float("nan")}
     print(result)
     if plot:
         import matplotlib
