@@ -1,24 +1,25 @@
-"""Export the policy to a full-int8 TensorFlow Lite model, check it in the TFLite Micro runtime, write the firmware.
+"""Export the policy to a full-int8 TensorFlow Lite model, check it in the TFLite Micro runtime,
+and write the firmware's model array and config.
 
-    python deploy.py policies/rock_policy.pt       # export, check, closed-loop compare, write firmware/rock/
+    python deploy.py policies/rock_policy.pt                 # into runs/deploy/ (the repository untouched)
+    python deploy.py policies/rock_policy.pt --ship          # into policies/ and firmware/
 
-The model is the actor alone, rebuilt in TensorFlow with the trained weights, with the clip to [-1, 1] that the
-float policy applies. Its input is the 45 observation values, quantised with one scale (they all lie in [-1, 1],
-paper section II-B-2); its output is the action. Everything the firmware needs from the model (quantisation
-parameters, ops, arena size) is read from the model and generated into firmware/rock/, never copied by hand.
+The model is the actor alone, rebuilt in TensorFlow with the trained weights, with the clip to [-1,
+1] that the float policy applies. Its input is the 45 observation values, quantised with one scale
+(they all lie in [-1, 1], paper section II-B-2); its output is the action. Everything the firmware
+needs from the model (quantisation parameters, ops, arena size) is read from the model and
+generated, never copied by hand. TensorFlow is imported only where a model is converted.
 """
+import argparse
 import math
 import os
 import re
+import secrets
 import sys
 import tempfile
 import time
 
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-
 import numpy as np
-import tensorflow as tf
-from tflite_micro.python.tflite_micro import runtime as tflm
 
 import rock
 import train
@@ -27,65 +28,75 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 SHIPPED_MODEL = os.path.join(HERE, "policies", "rock_policy_int8.tflite")
 FIRMWARE_DIR = os.path.join(HERE, "firmware")
 ARENA_MARGIN = 1.25
-"""The firmware's arena is the host measurement times this (host pointers are 8 bytes, the ESP32's 4)."""
+"""The firmware's arena is the host measurement times this (host pointers are 8 bytes, the ESP32's
+4)."""
+MAX_ERROR = {"mean_abs_error": 0.01, "max_abs_error": 0.05, "input_step_max_error": 0.05}
+"""Bounds a model must meet on held-out observations before it is written (actions are in [-1, 1])."""
+
+
+def _tflm():
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    from tflite_micro.python.tflite_micro import runtime
+    return runtime
 
 
 def rollout_observations(controller, episodes=4, seed=20_000, terrains=("rough", "flat")) -> np.ndarray:
-    """Observations (N, 45) the controller meets in closed loop: what the int8 model will see on the robot."""
+    """Observations (N, 45) the controller meets in closed loop: what the int8 model will see on
+    the robot."""
     rows = []
     for k in range(episodes):
         env = rock.RockEnv(terrain=terrains[k % len(terrains)], randomize=True, coast_steps=100)
         obs, _ = env.reset(seed=seed + k)
         if hasattr(controller, "reset"):
             controller.reset()
-        for _ in range(int(round(env.task.episode_s / env.params.control_period_s))):
+        terminated = truncated = False
+        while not (terminated or truncated):
             rows.append(obs)
-            obs, _, terminated, _, _ = env.step(controller(obs))
-            if terminated:
-                break
+            obs, _, terminated, truncated, _ = env.step(controller(obs))
         env.close()
     return np.array(rows, dtype=np.float32)
 
 
 def equalize(weights, biases, calibration_obs, alpha=0.5):
-    """Cross-layer equalisation for ReLU MLPs (after Nagel et al. 2019, "Data-free quantization"): scale each
-    hidden neuron's incoming weights and bias by 1/s and its outgoing weights by s. relu(x / s) = relu(x) / s for
-    s > 0, so the function is unchanged; with s = (r / r_max)^alpha, where r is the neuron's largest activation
-    on calibration_obs, small-range neurons use more of the one int8 scale their layer shares."""
-    weights, biases = [w.copy() for w in weights], [b.copy() for b in biases]                 # w: (in, out)
+    """Cross-layer equalisation for ReLU MLPs (after Nagel et al. 2019, "Data-free
+    quantization"): scale each
+    hidden neuron's incoming weights and bias by 1/s and its outgoing weights by s. relu(x / s) =
+    relu(x) / s for s > 0, so the function is unchanged; with s = (r / r_max)^alpha, where r is the
+    neuron's largest activation on calibration_obs, small-range neurons use more of the one int8
+    scale their layer shares."""
+    weights, biases = [w.copy() for w in weights], [b.copy() for b in biases]  # w: (in, out)
     x = calibration_obs
     for k in range(len(weights) - 1):
-        activation = np.maximum(x @ weights[k] + biases[k], 0.0)                               # (N, out)
+        activation = np.maximum(x @ weights[k] + biases[k], 0.0)  # (N, out)
         ranges = activation.max(axis=0)
-        s = np.where(ranges > 0, (np.maximum(ranges, 1e-12) / ranges.max()) ** alpha, 1.0)   # (out,)
+        s = np.where(ranges > 0, (np.maximum(ranges, 1e-12) / ranges.max()) ** alpha, 1.0)  # (out,)
         weights[k], biases[k] = weights[k] / s, biases[k] / s
         weights[k + 1] = weights[k + 1] * s[:, None]
         x = activation / s
     return weights, biases
 
 
-class _TfActor(tf.Module):
-    """The actor MLP in TensorFlow with a fixed [1, 45] input (no Keras: a plain function of the weights)."""
-
-    def __init__(self, model: train.ActorCritic, calibration_obs=None, alpha=0.0):
-        super().__init__()
-        linears = [m for m in model.actor if isinstance(m, train.nn.Linear)]
-        weights = [m.weight.detach().numpy().T.astype(np.float64) for m in linears]             # (in, out)
-        biases = [m.bias.detach().numpy().astype(np.float64) for m in linears]
-        if alpha and model.activation == "relu":
-            weights, biases = equalize(weights, biases, calibration_obs.astype(np.float64), alpha)
-        self.weights_ = [tf.constant(w.astype(np.float32)) for w in weights]
-        self.biases = [tf.constant(b.astype(np.float32)) for b in biases]
-        self.activation = {"relu": tf.nn.relu, "elu": tf.nn.elu, "tanh": tf.tanh}[model.activation]
+def _tf_actor(model: train.ActorCritic, calibration_obs=None, alpha=0.0):
+    """The actor MLP as a TensorFlow function of a fixed [1, 45] input (no Keras)."""
+    import tensorflow as tf
+    linears = [m for m in model.actor if isinstance(m, train.nn.Linear)]
+    weights = [m.weight.detach().numpy().T.astype(np.float64) for m in linears]       # (in, out)
+    biases = [m.bias.detach().numpy().astype(np.float64) for m in linears]
+    if alpha and model.activation == "relu":
+        weights, biases = equalize(weights, biases, calibration_obs.astype(np.float64), alpha)
+    weights = [tf.constant(w.astype(np.float32)) for w in weights]
+    biases = [tf.constant(b.astype(np.float32)) for b in biases]
+    activation = {"relu": tf.nn.relu, "elu": tf.nn.elu, "tanh": tf.tanh}[model.activation]
 
     @tf.function(input_signature=[tf.TensorSpec([1, rock.OBS_SIZE], tf.float32)])
-    def __call__(self, obs):
+    def actor(obs):
         x = obs
-        for k, (w, b) in enumerate(zip(self.weights_, self.biases)):
+        for k, (w, b) in enumerate(zip(weights, biases)):
             x = tf.matmul(x, w) + b
-            if k < len(self.weights_) - 1:
-                x = self.activation(x)
+            if k < len(weights) - 1:
+                x = activation(x)
         return tf.clip_by_value(x, -1.0, 1.0)                                          # (1, 1)
+    return actor
 
 
 def _actor_of(policy) -> train.ActorCritic:
@@ -98,20 +109,21 @@ def _actor_of(policy) -> train.ActorCritic:
 
 
 def export_int8(policy, calibration_obs, path=None, per_channel=True, equalize_alpha=0.5) -> bytes:
-    """A full-integer model (int8 input, output and weights) calibrated on calibration_obs (N, 45); the hidden
+    """A full-integer model (int8 input, output and weights) calibrated on calibration_obs (N,
+    45); the hidden
     layers are first equalised (equalize(), exact in float) unless equalize_alpha is 0."""
     model = _actor_of(policy)
-    calibration_obs = np.asarray(calibration_obs, dtype=np.float32)
-    if calibration_obs.ndim != 2 or calibration_obs.shape[1] != rock.OBS_SIZE or len(calibration_obs) < 10:
-        raise ValueError(f"calibration_obs has shape {calibration_obs.shape}; it must be (N >= 10, {rock.OBS_SIZE})")
-    module = _TfActor(model, calibration_obs, equalize_alpha)
-    converter = tf.lite.TFLiteConverter.from_concrete_functions([module.__call__.get_concrete_function()], module)
+    calibration_obs = check_observations(calibration_obs, "calibration_obs")
+    import tensorflow as tf
+    actor = _tf_actor(model, calibration_obs, equalize_alpha)
+    converter = tf.lite.TFLiteConverter.from_concrete_functions([actor.get_concrete_function()])
     converter.optimizations = [tf.lite.Optimize.DEFAULT]
     converter.representative_dataset = lambda: ([row[None]] for row in calibration_obs)
     converter.target_spec.supported_ops = [tf.lite.OpsSet.TFLITE_BUILTINS_INT8]
     converter.inference_input_type = tf.int8
     converter.inference_output_type = tf.int8
-    converter._experimental_disable_per_channel = not per_channel      # the converter's switch for per-tensor
+    # the converter's switch for per-tensor
+    converter._experimental_disable_per_channel = not per_channel
     model_bytes = converter.convert()
     if path:
         with open(path, "wb") as f:
@@ -119,8 +131,23 @@ def export_int8(policy, calibration_obs, path=None, per_channel=True, equalize_a
     return model_bytes
 
 
+def check_observations(obs, name="obs", minimum=10) -> np.ndarray:
+    """obs as float32 (N >= minimum, OBS_SIZE), every value finite and in [-1, 1], or ValueError
+    naming the first bad row."""
+    obs = np.asarray(obs, dtype=np.float32)
+    if obs.ndim != 2 or obs.shape[1] != rock.OBS_SIZE or len(obs) < minimum:
+        raise ValueError(f"{name} has shape {obs.shape}; it must be (N >= {minimum}, {rock.OBS_SIZE})")
+    bad = np.flatnonzero(~np.all(np.isfinite(obs) & (np.abs(obs) <= 1.0), axis=1))
+    if len(bad):
+        raise ValueError(f"{name} row {bad[0]} has values outside [-1, 1] or not finite "
+                         f"(max |value| {np.nanmax(np.abs(obs[bad[0]])):.3g}); observations are scaled "
+                         "and clipped to [-1, 1]")
+    return obs
+
+
 def model_ops(model_bytes) -> list:
     """Names of the builtin ops the model uses (what the MicroMutableOpResolver must register)."""
+    tflm = _tflm()
     schema = tflm.schema_fb
     names = {value: name for name, value in vars(schema.BuiltinOperator).items() if not name.startswith("_")}
     model = tflm.convert_bytearray_to_object(bytearray(model_bytes))
@@ -128,18 +155,20 @@ def model_ops(model_bytes) -> list:
 
 
 def quantize(obs, scale, zero_point) -> np.ndarray:
-    """float -> int8 as the firmware does it: round half away from zero (C roundf), add zero point, clamp."""
+    """float -> int8 as the firmware does it: round half away from zero (C roundf), add zero
+    point, clamp."""
     scaled = np.asarray(obs, dtype=np.float32) / np.float32(scale)
     rounded = np.sign(scaled) * np.floor(np.abs(scaled) + 0.5)
     return np.clip(rounded + zero_point, -128, 127).astype(np.int8)
 
 
 class Int8Policy:
-    """The .tflite run by the TFLite Micro runtime (the microcontroller's kernels) as a controller."""
+    """The .tflite run by the TFLite Micro runtime (the microcontroller's kernels) as a
+    controller."""
 
     def __init__(self, model, arena_size=None):
         self.model_bytes = open(model, "rb").read() if isinstance(model, (str, os.PathLike)) else bytes(model)
-        self.interpreter = tflm.Interpreter.from_bytes(self.model_bytes, arena_size=arena_size)
+        self.interpreter = _tflm().Interpreter.from_bytes(self.model_bytes, arena_size=arena_size)
         inp, out = self.interpreter.get_input_details(0), self.interpreter.get_output_details(0)
         if tuple(inp["shape"]) != (1, rock.OBS_SIZE) or inp["dtype"] != np.int8 or out["dtype"] != np.int8:
             raise ValueError(f"model input {tuple(inp['shape'])} {inp['dtype']}, output {out['dtype']}: "
@@ -153,6 +182,8 @@ class Int8Policy:
         obs = np.asarray(obs, dtype=np.float32)
         if obs.shape != (rock.OBS_SIZE,):
             raise ValueError(f"observation of shape {obs.shape}; the model takes ({rock.OBS_SIZE},)")
+        if not np.all(np.isfinite(obs)):            # int8 would silently read NaN as 0
+            raise ValueError(f"observation has non-finite values at {np.flatnonzero(~np.isfinite(obs))}")
         self.interpreter.set_input(quantize(obs, self.input_scale, self.input_zero_point)[None], 0)
         self.interpreter.invoke()
         q = int(self.interpreter.get_output(0)[0, 0])
@@ -168,8 +199,10 @@ def action_errors(policy, int8: Int8Policy, obs) -> dict:
 
 
 def input_step_error(policy, int8: Int8Policy, obs) -> float:
-    """Largest change of the float policy's action when only its input is quantised to the model's int8 input:
-    the part of the int8 error that no weight scheme can remove (a steep policy fails here, not in the weights)."""
+    """Largest change of the float policy's action when only its input is quantised to the
+    model's int8 input:
+    the part of the int8 error that no weight scheme can remove (a steep policy fails here, not in
+    the weights)."""
     obs = np.asarray(obs, np.float32)
     stepped = (quantize(obs, int8.input_scale, int8.input_zero_point).astype(np.float32) - int8.input_zero_point) \
         * int8.input_scale
@@ -177,9 +210,10 @@ def input_step_error(policy, int8: Int8Policy, obs) -> float:
 
 
 def arena_bytes(model_bytes) -> int:
-    """The tensor arena (bytes) TFLM on this host used for the model: its RecordingMicroAllocator's total, which
+    """The tensor arena (bytes) TFLM on this host used for the model: its
+    RecordingMicroAllocator's total, which
     it prints on the C stderr (captured here through a temporary file)."""
-    interpreter = tflm.Interpreter.from_bytes(model_bytes, arena_size=1 << 20)
+    interpreter = _tflm().Interpreter.from_bytes(model_bytes, arena_size=1 << 20)
     interpreter.set_input(np.zeros((1, rock.OBS_SIZE), np.int8), 0)
     interpreter.invoke()
     sys.stderr.flush()
@@ -218,17 +252,24 @@ def _c_array(name, data: bytes) -> str:
     return f"alignas(16) const unsigned char {name}[] = {{\n  " + ",\n  ".join(rows) + "\n};\n"
 
 
-def write_firmware(model_bytes, out_dir=FIRMWARE_DIR, source="(bytes)", station_mac="FF:FF:FF:FF:FF:FF",
-                   arena=None) -> dict:
-    """Generates rock/model_data.cc (the model as a C array) and libraries/rock_core/src/rock_config.h
-    (everything read from the model and from rock.py) under out_dir, beside the hand-written sketch and
-    rock_core.h. Returns the paths and the values written."""
+def parse_mac(text) -> list:
+    """"24:6F:28:AA:BB:CC" -> six ints, or ValueError naming the value and the form."""
+    parts = str(text).split(":")
+    if len(parts) != 6 or not all(re.fullmatch(r"[0-9A-Fa-f]{2}", part) for part in parts):
+        raise ValueError(f"station_mac={text!r} must be six hex bytes like 24:6F:28:AA:BB:CC")
+    return [int(part, 16) for part in parts]
+
+
+def firmware_files(model_bytes, source="(bytes)", station_mac="FF:FF:FF:FF:FF:FF", arena=None,
+                   key=None) -> dict:
+    """The generated firmware files, path under firmware/ -> text: rock/model_data.cc (the model
+    as a
+    C array) and libraries/rock_core/src/rock_config.h (everything read from the model and rock.py)."""
+    mac = parse_mac(station_mac)
+    key = secrets.token_bytes(16) if key is None else bytes(key)
     int8 = Int8Policy(model_bytes)
     arena = arena or arena_bytes(model_bytes)
     ops = model_ops(model_bytes)
-    mac = [int(part, 16) for part in station_mac.split(":")]
-    if len(mac) != 6 or not all(0 <= b <= 255 for b in mac):
-        raise ValueError(f"station_mac={station_mac!r} must be six hex bytes like 24:6F:28:AA:BB:CC")
     stamp = f"generated by deploy.write_firmware from {os.path.basename(str(source))}; do not edit"
     resolver_calls = {"FULLY_CONNECTED": "AddFullyConnected", "RELU": "AddRelu", "MINIMUM": "AddMinimum",
                       "MAXIMUM": "AddMaximum", "QUANTIZE": "AddQuantize", "DEQUANTIZE": "AddDequantize",
@@ -263,24 +304,55 @@ def write_firmware(model_bytes, out_dir=FIRMWARE_DIR, source="(bytes)", station_
               f"#define ROCK_JUMP_VOLTS {jump.volts!r}f", f"#define ROCK_JUMP_SPIN_MS {int(round(jump.spin_s * 1000))}",
               f"#define ROCK_JUMP_START_ANGLE_RAD {jump.start_angle_rad!r}f", "",
               "// Safety and radio.", "#define ROCK_RADIO_TIMEOUT_MS 300", "#define ROCK_BATTERY_CUTOFF_V 20.0f",
-              "static const uint8_t ROCK_STATION_MAC[6] = {" + ", ".join(f"0x{b:02X}" for b in mac) + "};", ""]
-    config_path = os.path.join(out_dir, "libraries", "rock_core", "src", "rock_config.h")
-    model_path = os.path.join(out_dir, "rock", "model_data.cc")
-    for path in (config_path, model_path):
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-    with open(config_path, "w") as f:
-        f.write("\n".join(lines))
-    with open(model_path, "w") as f:
-        f.write(f"// {stamp}\n// {len(model_bytes)} bytes of TFLite flatbuffer.\n#include \"model_data.h\"\n\n")
-        f.write(_c_array("g_rock_model", model_bytes))
-        f.write(f"const unsigned int g_rock_model_len = {len(model_bytes)};\n")
-    return {"config": config_path, "model": model_path, "arena_bytes": arena, "ops": ops,
-            "input_scale": int8.input_scale, "input_zero_point": int8.input_zero_point}
+              "static const uint8_t ROCK_STATION_MAC[6] = {" + ", ".join(f"0x{b:02X}" for b in mac) + "};",
+              "// ESP-NOW encryption: a random key made for this build (the station needs the same).",
+              "static const uint8_t ROCK_ESPNOW_KEY[16] = {" + ", ".join(f"0x{b:02X}" for b in key) + "};",
+              ""]
+    model_text = (f"// {stamp}\n// {len(model_bytes)} bytes of TFLite flatbuffer.\n"
+                  f"#include \"model_data.h\"\n\n{_c_array('g_rock_model', model_bytes)}"
+                  f"const unsigned int g_rock_model_len = {len(model_bytes)};\n")
+    return {CONFIG_PATH: "\n".join(lines), MODEL_ARRAY_PATH: model_text}
 
 
-def main(checkpoint, episodes=20, station_mac="FF:FF:FF:FF:FF:FF"):
-    sys.path.insert(0, os.path.join(HERE, "examples"))
-    import rectangle
+CONFIG_PATH = os.path.join("libraries", "rock_core", "src", "rock_config.h")
+MODEL_ARRAY_PATH = os.path.join("rock", "model_data.cc")
+
+
+def write_together(files: dict) -> list:
+    """Writes {path: text or bytes} as one unit: every file goes to a temporary beside it first, and
+    only when all are written are they renamed into place (a failure leaves the old set)."""
+    temporary = []
+    try:
+        for path, data in files.items():
+            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+            tmp = f"{path}.tmp"
+            with open(tmp, "wb") as f:
+                f.write(data.encode() if isinstance(data, str) else data)
+            temporary.append(tmp)
+        for path in files:
+            os.replace(f"{path}.tmp", path)
+    finally:
+        for tmp in temporary:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+    return list(files)
+
+
+def write_firmware(model_bytes, out_dir=FIRMWARE_DIR, source="(bytes)",
+                   station_mac="FF:FF:FF:FF:FF:FF", arena=None) -> dict:
+    """firmware_files written under out_dir (together). Returns their paths and the arena."""
+    files = firmware_files(model_bytes, source, station_mac, arena)
+    paths = {name: os.path.join(out_dir, path) for name, path in (("config", CONFIG_PATH),
+                                                                    ("model", MODEL_ARRAY_PATH))}
+    write_together({paths[name]: files[path] for name, path in (("config", CONFIG_PATH),
+                                                                ("model", MODEL_ARRAY_PATH))})
+    return {**paths, "arena_bytes": arena or arena_bytes(model_bytes)}
+
+
+def main(checkpoint, station_mac="FF:FF:FF:FF:FF:FF", out_dir="runs/deploy", ship=False) -> dict:
+    """Export, check against MAX_ERROR on held-out observations, then write the model, the model
+    array and the config together: under out_dir, or (ship) into policies/ and firmware/."""
+    parse_mac(station_mac)                                    # every input checked before any work
     policy = train.load_policy(checkpoint)
     calibration = rollout_observations(policy, episodes=4, seed=20_000)
     held_out = rollout_observations(policy, episodes=4, seed=30_000)
@@ -288,31 +360,39 @@ def main(checkpoint, episodes=20, station_mac="FF:FF:FF:FF:FF:FF"):
     variants = {"per-tensor": (False, 0.0), "per-channel": (True, 0.0), "per-channel, equalised": (True, 0.5)}
     for name, (per_channel, alpha) in variants.items():
         model_bytes = export_int8(policy, calibration, per_channel=per_channel, equalize_alpha=alpha)
-        errors = action_errors(policy, Int8Policy(model_bytes), held_out)
-        report[name] = {"bytes": len(model_bytes), **errors}
-        print(f"{name:>22}: {len(model_bytes)} bytes, |int8 - float| mean {errors['mean_abs_error']:.4f} "
-              f"max {errors['max_abs_error']:.4f} on {errors['samples']} held-out obs")
+        report[name] = {"bytes": len(model_bytes), **action_errors(policy, Int8Policy(model_bytes), held_out)}
+        print(f"{name:>22}: {len(model_bytes)} bytes, |int8 - float| mean {report[name]['mean_abs_error']:.4f} "
+              f"max {report[name]['max_abs_error']:.4f} on {report[name]['samples']} held-out obs")
     # Shipped: per-channel weights on equalised layers, the only variant that met max 0.05 for every policy so far.
-    model_bytes = export_int8(policy, calibration, path=SHIPPED_MODEL, per_channel=True, equalize_alpha=0.5)
     int8 = Int8Policy(model_bytes)
-    firmware = write_firmware(model_bytes, source=SHIPPED_MODEL, station_mac=station_mac)
-    macs = mac_count(policy.model)
-    report["input_step_max_error"] = input_step_error(policy, int8, held_out)
-    print(f"float policy on int8-stepped inputs alone: max action change {report['input_step_max_error']:.4f}")
-    print(f"model {len(model_bytes)} B, TFLM arena {firmware['arena_bytes']} B on this host, {macs} MACs, ops "
-          f"{firmware['ops']}, host TFLM {host_inference_us(int8):.0f} us/inference; input scale "
-          f"{int8.input_scale:.6f} zero point {int8.input_zero_point}")
-    for name, controller in (("float", policy), ("int8", int8)):
-        score = rock.evaluate_tracking(controller, episodes=episodes, terrain="rough", randomize=True)
-        course = rectangle.run(controller, plot=False)
-        report[name] = {**score, **{f"rectangle_{k}": v for k, v in course.items()}}
-        print(f"{name:>5}: v.d {score['velocity_along_m_s']:.3f} m/s, heading error {score['heading_error_deg']:.1f} "
-              f"deg, within 30 deg {score['within_30deg']:.2f}; rectangle {course['completed']} in {course['time_s']} s")
-    report.update(macs=macs, arena_bytes=firmware["arena_bytes"])
-    return report
+    errors = {**report["per-channel, equalised"], "input_step_max_error": input_step_error(policy, int8, held_out)}
+    arena, macs = arena_bytes(model_bytes), mac_count(policy.model)
+    print(f"float policy on int8-stepped inputs alone: max action change {errors['input_step_max_error']:.4f}")
+    print(f"model {len(model_bytes)} B, TFLM arena {arena} B on this host, {macs} MACs, ops {model_ops(model_bytes)}, "
+          f"host TFLM {host_inference_us(int8):.0f} us/inference; input scale {int8.input_scale:.6f} zero point "
+          f"{int8.input_zero_point}")
+    missed = {k: (errors[k], bound) for k, bound in MAX_ERROR.items() if not errors[k] <= bound}
+    if missed:
+        raise ValueError(f"the int8 model misses its error bounds (measured, bound): {missed}; nothing written")
+    model_path = SHIPPED_MODEL if ship else os.path.join(out_dir, "rock_policy_int8.tflite")
+    firmware_dir = FIRMWARE_DIR if ship else os.path.join(out_dir, "firmware")
+    files = firmware_files(model_bytes, model_path, station_mac, arena)
+    written = write_together({model_path: model_bytes,
+                              **{os.path.join(firmware_dir, path): text for path, text in files.items()}})
+    print("wrote", ", ".join(written))
+    return {**report, **errors, "macs": macs, "arena_bytes": arena, "written": written}
 
 
 if __name__ == "__main__":
-    if len(sys.argv) < 2:
-        sys.exit("usage: python deploy.py CHECKPOINT [STATION_MAC]")
-    main(sys.argv[1], station_mac=sys.argv[2] if len(sys.argv) > 2 else "FF:FF:FF:FF:FF:FF")
+    cli = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    cli.add_argument("checkpoint", help="a checkpoint or shipped policy (.pt)")
+    cli.add_argument("station_mac", nargs="?", default="FF:FF:FF:FF:FF:FF",
+                     help="the station's MAC address, like 24:6F:28:AA:BB:CC (the firmware refuses the "
+                          "broadcast address FF:FF:FF:FF:FF:FF at boot)")
+    cli.add_argument("--out-dir", default="runs/deploy", help="where to write unless --ship")
+    cli.add_argument("--ship", action="store_true", help="write policies/ and firmware/ in the repository")
+    args = cli.parse_args()
+    try:
+        main(args.checkpoint, args.station_mac, args.out_dir, args.ship)
+    except (ValueError, FileNotFoundError) as error:
+        sys.exit(f"deploy.py: {error}")

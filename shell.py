@@ -1,21 +1,22 @@
-"""The uneven shell of ROCK as a triangle mesh: shape, mass properties, export, rolling profile, plots.
+"""The uneven shell of ROCK as a triangle mesh: shape, mass properties, hull, rolling profile.
 
-    python -c "import shell; print(shell.rolling_profile(shell.make_shell(shell.ShellParams()))['tilt_deg'].max())"
+    python -c "import shell; print(shell.rolling_profile(shell.make_shell())['tilt_deg'].max())"
 
 Body frame (used by every module of this library):
-  * origin: the centre of the shell, on the motor axis, in the seam plane between the two hemispheres;
+  * origin: the centre of the shell, on the motor axis, in the seam plane of the hemispheres;
   * z axis: the motor axis w (paper Fig. 3); the "upper" hemisphere is z > 0;
   * x axis: u, the direction the upper hemisphere's bulge points to; y = z cross x is v.
 
-The shape (paper section II-A-1): two identical hemispheres joined with a rotational offset (default 180 deg),
-each with one bulged side and one dented side. A point of the base ellipsoid (equatorial radius R, half-length
-H along z) at polar angle phi and azimuth psi is scaled radially by 1 + s(phi) a(psi), where
-  s(phi) = sin^2(2 phi)        vanishes (with its slope) at the pole and at the seam, so the halves meet smoothly;
-  a(psi) = bulge (1 + cos psi)/2 - dent (1 - cos psi)/2  is +bulge on the +x side and -dent on the -x side.
-The lower hemisphere uses a(psi - offset): it is the upper one turned 180 deg about x, then by `offset` about z.
+The shape (paper section II-A-1): two identical hemispheres joined with a rotational offset (default
+180 deg), each with one bulged side and one dented side. A point of the base ellipsoid (equatorial
+radius R, half-length H along z) at polar angle phi and azimuth psi is scaled radially by
+1 + s(phi) a(psi), where
+  s(phi) = sin^2(2 phi)   vanishes with its slope at pole and seam: the halves meet smoothly;
+  a(psi) = bulge (1 + cos psi)/2 - dent (1 - cos psi)/2   is +bulge on the +x side, -dent on the -x.
+The lower hemisphere uses a(psi - offset): it is the upper one turned 180 deg about x, then by
+`offset` about z.
 """
 from dataclasses import dataclass
-import struct
 
 import numpy as np
 
@@ -27,9 +28,9 @@ class ShellParams:
     half_length_m: float = 0.075
     """Half-length along the motor axis (pole to seam). The robot is about 150 mm long."""
     bulge: float = 0.15
-    """Bulge amplitude as a fraction of the local radius, 0..1 (0.15 is the shell the simulator notes used)."""
+    """Bulge amplitude as a fraction of the local radius, 0..1."""
     dent: float = 0.15
-    """Dent depth as a fraction of the local radius, 0..0.9 (1 would pinch the surface to the centre)."""
+    """Dent depth as a fraction of the local radius, 0..0.9 (1 would pinch it to the centre)."""
     offset_deg: float = 180.0
     """Rotational offset of the lower hemisphere's pattern about the motor axis (paper: 180 deg)."""
     n_around: int = 64
@@ -48,36 +49,45 @@ class Mesh:
     """(M, 3) int, counter-clockwise seen from outside (normals point out)."""
 
 
-def _check(name, value, low, high, integer=False):
-    if integer and (not isinstance(value, (int, np.integer)) or isinstance(value, bool)):
-        raise ValueError(f"ShellParams.{name}={value!r} must be an integer in [{low}, {high}]")
-    if not np.isfinite(value) or not (low <= value <= high):
-        raise ValueError(f"ShellParams.{name}={value!r} is outside the allowed range [{low}, {high}]")
+def check_ranges(owner, ranges: dict) -> None:
+    """Raise ValueError naming the first field of owner (a dataclass) outside its [low, high];
+    NaN, bools and non-numbers fail too. Used by every config of this library."""
+    for name, (low, high) in ranges.items():
+        value = getattr(owner, name)
+        number = isinstance(value, (int, float, np.integer, np.floating))
+        if not (number and not isinstance(value, bool) and low <= value <= high):
+            raise ValueError(f"{type(owner).__name__}.{name} = {value!r} is outside the allowed "
+                             f"range [{low}, {high}]")
 
 
 def validate(params: ShellParams) -> None:
     """Raise ValueError naming the first bad parameter, its value and the allowed range."""
-    _check("radius_m", params.radius_m, 0.005, 2.0)
-    _check("half_length_m", params.half_length_m, 0.005, 2.0)
-    _check("bulge", params.bulge, 0.0, 1.0)
-    _check("dent", params.dent, 0.0, 0.9)
-    _check("offset_deg", params.offset_deg, -360.0, 360.0)
-    _check("n_around", params.n_around, 8, 1024, integer=True)
+    check_ranges(params, {"radius_m": (0.005, 2.0), "half_length_m": (0.005, 2.0),
+                          "bulge": (0.0, 1.0), "dent": (0.0, 0.9), "offset_deg": (-360.0, 360.0)})
+    for name, low, high in (("n_around", 8, 1024), ("n_rings", 3, 512)):
+        value = getattr(params, name)
+        integer = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+        if not (integer and low <= value <= high):
+            raise ValueError(f"ShellParams.{name} = {value!r} must be an integer in "
+                             f"[{low}, {high}]")
     if params.n_around % 2:
-        raise ValueError(f"ShellParams.n_around={params.n_around} must be even (allowed: even integers in [8, 1024])")
-    _check("n_rings", params.n_rings, 3, 512, integer=True)
-    _check("wall_m", params.wall_m, 1e-5, 0.25 * min(params.radius_m, params.half_length_m) * (1 - params.dent))
+        raise ValueError(f"ShellParams.n_around = {params.n_around} must be even (allowed: even "
+                         "integers in [8, 1024])")
+    thin = 0.25 * min(params.radius_m, params.half_length_m) * (1 - params.dent)
+    check_ranges(params, {"wall_m": (1e-5, thin)})
 
 
 def surface_point(params: ShellParams, phi, psi, inset_m=0.0):
-    """Points of the shell surface at polar angle phi (0 = +z pole) and azimuth psi; inset_m moves them inward radially."""
+    """Points of the shell surface at polar angle phi (0 = +z pole) and azimuth psi; inset_m
+    moves them inward radially."""
     phi, psi = np.broadcast_arrays(np.asarray(phi, float), np.asarray(psi, float))
     base = np.stack([params.radius_m * np.sin(phi) * np.cos(psi),
                      params.radius_m * np.sin(phi) * np.sin(psi),
                      params.half_length_m * np.cos(phi)], axis=-1)                    # (..., 3)
     lower = phi > np.pi / 2
     psi_pattern = np.where(lower, psi - np.radians(params.offset_deg), psi)
-    pattern = params.bulge * (1 + np.cos(psi_pattern)) / 2 - params.dent * (1 - np.cos(psi_pattern)) / 2
+    cos = np.cos(psi_pattern)
+    pattern = params.bulge * (1 + cos) / 2 - params.dent * (1 - cos) / 2
     point = base * (1 + np.sin(2 * phi) ** 2 * pattern)[..., None]
     if inset_m:
         rho = np.linalg.norm(point, axis=-1, keepdims=True)
@@ -85,7 +95,7 @@ def surface_point(params: ShellParams, phi, psi, inset_m=0.0):
     return point
 
 
-def _grid(params, phis, inset_m=0.0, pole_first=True):
+def ring_vertices(params, phis, inset_m=0.0):
     """Rings of vertices at the given polar angles (the first or last may be a pole, one vertex)."""
     psi = 2 * np.pi * np.arange(params.n_around) / params.n_around
     rings = []
@@ -97,8 +107,9 @@ def _grid(params, phis, inset_m=0.0, pole_first=True):
     return rings
 
 
-def _stitch(rings, offsets, n):
-    """Triangles between consecutive rings (a ring of 1 vertex is a pole); outward if rings go from +z to -z."""
+def stitch_rings(rings, offsets, n):
+    """Triangles between consecutive rings (a ring of 1 vertex is a pole); outward if rings go
+    from +z to -z."""
     faces = []
     for k in range(len(rings) - 1):
         a, b = offsets[k], offsets[k + 1]
@@ -114,51 +125,27 @@ def _stitch(rings, offsets, n):
     return np.concatenate(faces)
 
 
-def _assemble(rings):
+def stack_rings(rings):
+    """All rings' vertices in one array, and where each ring starts in it."""
     sizes = [len(r) for r in rings]
     offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     return np.concatenate(rings), offsets
 
 
 def make_shell(params: ShellParams = ShellParams()) -> Mesh:
-    """The closed outer surface: poles, n_rings bands per hemisphere, one shared seam ring (no duplicates)."""
+    """The closed outer surface: poles, n_rings bands per hemisphere, one shared seam ring (no
+    duplicates)."""
     validate(params)
-    upper = np.pi / 2 * np.arange(params.n_rings + 1) / params.n_rings    # 0 .. pi/2 (seam included)
-    phis = np.concatenate([upper, np.pi - upper[-2::-1]])                  # mirror: the halves are identical
-    rings = _grid(params, phis)
-    vertices, offsets = _assemble(rings)
-    return Mesh(vertices, _stitch(rings, offsets, params.n_around))
-
-
-def printable_halves(params: ShellParams = ShellParams()) -> list:
-    """The two half-shells to 3D-print: closed solids (outer skin, inner skin wall_m inward, seam annulus)."""
-    validate(params)
-    n = params.n_around
-    halves = []
-    for phis in (np.pi / 2 * np.arange(params.n_rings + 1) / params.n_rings,           # upper: pole -> seam
-                 np.pi - np.pi / 2 * np.arange(params.n_rings + 1)[::-1] / params.n_rings):  # lower: seam -> pole
-        outer = _grid(params, phis)
-        inner = _grid(params, phis, inset_m=params.wall_m)
-        vertices_out, off_out = _assemble(outer)
-        vertices_in, off_in = _assemble(inner)
-        faces_out = _stitch(outer, off_out, n)
-        faces_in = _stitch(inner, off_in + len(vertices_out), n)[:, ::-1]               # inner skin faces inward
-        seam_out = off_out[-1] if phis[0] == 0 else off_out[0]
-        seam_in = (off_in[-1] if phis[0] == 0 else off_in[0]) + len(vertices_out)
-        j = np.arange(n)
-        jn = (j + 1) % n
-        # The annulus joins the seam rings; its winding depends on which side of the seam the half lies.
-        annulus = np.concatenate([np.stack([seam_out + j, seam_in + j, seam_in + jn], 1),
-                                  np.stack([seam_out + j, seam_in + jn, seam_out + jn], 1)])
-        if phis[0] != 0:
-            annulus = annulus[:, ::-1]
-        halves.append(Mesh(np.concatenate([vertices_out, vertices_in]),
-                           np.concatenate([faces_out, faces_in, annulus])))
-    return halves
+    upper = np.pi / 2 * np.arange(params.n_rings + 1) / params.n_rings  # 0 .. pi/2 (seam included)
+    phis = np.concatenate([upper, np.pi - upper[-2::-1]])  # mirror: the halves are identical
+    rings = ring_vertices(params, phis)
+    vertices, offsets = stack_rings(rings)
+    return Mesh(vertices, stitch_rings(rings, offsets, params.n_around))
 
 
 def edge_counts(mesh: Mesh) -> dict:
-    """How many faces share each undirected edge, and whether every directed edge appears once (orientation)."""
+    """How many faces share each undirected edge, and whether every directed edge appears once
+    (orientation)."""
     directed = np.concatenate([mesh.faces[:, [0, 1]], mesh.faces[:, [1, 2]], mesh.faces[:, [2, 0]]])
     undirected = np.sort(directed, axis=1)
     _, counts = np.unique(undirected, axis=0, return_counts=True)
@@ -167,14 +154,17 @@ def edge_counts(mesh: Mesh) -> dict:
 
 
 def _solid_properties(mesh: Mesh):
-    """Volume, first and second moments of the enclosed solid (unit density), by the divergence theorem.
+    """Volume, first and second moments of the enclosed solid (unit density), by the divergence
+    theorem.
 
-    Each face and the origin form a signed tetrahedron; integrals over it are exact polynomials of its corners."""
+    Each face and the origin form a signed tetrahedron; integrals over it are exact polynomials of
+    its corners."""
     a, b, c = (mesh.vertices[mesh.faces[:, k]] for k in range(3))                  # (M, 3) each
-    det = np.einsum("ij,ij->i", a, np.cross(b, c))                                # (M,) 6 x signed volume
+    det = np.einsum("ij,ij->i", a, np.cross(b, c))  # (M,) 6 x signed volume
     volume = det.sum() / 6
     first = (det[:, None] * (a + b + c)).sum(0) / 24                              # integral of x dV
-    # integral of x_i x_j over a tetrahedron with a corner at the origin: det/120 (sum_k p_k p_k^T + s s^T)
+    # integral of x_i x_j over a tetrahedron with a corner at the origin:
+    # det/120 (sum_k p_k p_k^T + s s^T)
     s = a + b + c
     second = np.einsum("m,mi,mj->ij", det, a, a) + np.einsum("m,mi,mj->ij", det, b, b) \
         + np.einsum("m,mi,mj->ij", det, c, c) + np.einsum("m,mi,mj->ij", det, s, s)
@@ -184,7 +174,7 @@ def _solid_properties(mesh: Mesh):
 def vertex_normals(mesh: Mesh) -> np.ndarray:
     """Area-weighted unit vertex normals (N, 3)."""
     a, b, c = (mesh.vertices[mesh.faces[:, k]] for k in range(3))
-    face_normal = np.cross(b - a, c - a)                                           # (M, 3), 2 x area
+    face_normal = np.cross(b - a, c - a)  # (M, 3), 2 x area
     normals = np.zeros_like(mesh.vertices)
     for k in range(3):
         np.add.at(normals, mesh.faces[:, k], face_normal)
@@ -192,8 +182,9 @@ def vertex_normals(mesh: Mesh) -> np.ndarray:
 
 
 def mass_properties(mesh: Mesh, mass_kg: float, thickness_m: float | None = None) -> dict:
-    """Volume (m^3), centroid (m) and inertia tensor about the centroid (kg m^2) for a uniform solid of mass_kg,
-    or, with thickness_m, for a uniform wall of that thickness inside the surface (outer solid minus inner)."""
+    """Volume (m^3), centroid (m) and inertia tensor about the centroid (kg m^2) for a uniform
+    solid of mass_kg, or, with thickness_m, for a uniform wall of that thickness inside the surface
+    (outer solid minus inner)."""
     if not (np.isfinite(mass_kg) and mass_kg > 0):
         raise ValueError(f"mass_kg={mass_kg!r} must be a positive number")
     volume, first, second = _solid_properties(mesh)
@@ -205,54 +196,42 @@ def mass_properties(mesh: Mesh, mass_kg: float, thickness_m: float | None = None
         volume, first, second = volume - v_in, first - f_in, second - s_in
     density = mass_kg / volume
     centroid = first / volume
-    second_c = density * second - mass_kg * np.outer(centroid, centroid)          # about the centroid
+    second_c = density * second - mass_kg * np.outer(centroid, centroid)  # about the centroid
     inertia = np.trace(second_c) * np.eye(3) - second_c                            # I = tr(S) 1 - S
-    return {"volume_m3": volume, "centroid_m": centroid, "inertia_kg_m2": inertia, "mass_kg": mass_kg}
+    return {"volume_m3": volume, "centroid_m": centroid, "inertia_kg_m2": inertia,
+            "mass_kg": mass_kg}
 
 
-def hull_departure(mesh: Mesh, n_directions: int = 4000) -> np.ndarray:
-    """Per-vertex distance (m) from the mesh to the surface of its convex hull (0 where the hull touches).
-
-    For a point x inside a convex body, the distance to its boundary is min over unit n of h(n) - n.x, where
-    h(n) = max_v n.v is the support function; we take the min over a Fibonacci sphere plus the vertex normals."""
-    k = np.arange(n_directions) + 0.5
-    polar, azimuth = np.arccos(1 - 2 * k / n_directions), np.pi * (1 + 5 ** 0.5) * k
-    sphere = np.stack([np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), np.cos(polar)], 1)
-    directions = np.concatenate([sphere, vertex_normals(mesh)])                    # (D, 3)
-    support = (mesh.vertices @ directions.T).max(0)                                # (D,)
-    gaps = np.empty(len(mesh.vertices))
-    for start in range(0, len(mesh.vertices), 512):
-        block = mesh.vertices[start:start + 512] @ directions.T                    # (B, D)
-        gaps[start:start + 512] = (support[None] - block).min(1)
-    return np.maximum(gaps, 0.0)
-
-
-def _rotation(axis, angle):
+def rotation(axis, angle):
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
     k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
 
 
-def rolling_profile(mesh: Mesh, n: int = 180, step_deg: float = 0.05, smooth_m: float | None = None) -> dict:
+def rolling_profile(mesh: Mesh, n: int = 180, step_deg: float = 0.05,
+                    smooth_m: float | None = None) -> dict:
     """Quasi-static roll of the shell on flat ground, one turn about its motor axis.
 
-    The motor axis starts horizontal along world y; for each roll angle alpha about it, the shell tilts by beta
-    about world x (the rolling direction) to the nearest stable rest: a local minimum of the centroid height
-    above the ground, followed downhill from the previous alpha (what a slowly rolling shell does). The ground
-    height is a soft minimum of the vertex heights (width smooth_m; by default 2.5 x the sag of the longest
-    edge, edge^2 / 8 r), so the facets of the mesh do not create rests of their own. Returns roll_deg, tilt_deg (motor axis above horizontal), centroid_height_m and
-    contact_body_m (N, 3): the lowest vertex, in the body frame."""
+    The motor axis starts horizontal along world y; for each roll angle alpha about it, the shell
+    tilts by beta about world x (the rolling direction) to the nearest stable rest: a local minimum
+    of the centroid height above the ground, followed downhill from the previous alpha (what a
+    slowly rolling shell does). The ground height is a soft minimum of the vertex heights (width
+    smooth_m; by default 2.5 x the sag of the longest edge, edge^2 / 8 r), so the facets of the mesh
+    do not create rests of their own. Returns roll_deg, tilt_deg (motor axis above horizontal),
+    centroid_height_m and contact_body_m (N, 3): the lowest vertex, in the body frame."""
     if not (isinstance(n, int) and n >= 8):
         raise ValueError(f"n={n!r} must be an integer >= 8")
     volume, first, _ = _solid_properties(mesh)
-    points = mesh.vertices - first / volume                                        # about the centroid
+    points = mesh.vertices - first / volume  # about the centroid
     if smooth_m is None:
-        edges = mesh.vertices[mesh.faces] - mesh.vertices[np.roll(mesh.faces, 1, axis=1)]   # (M, 3, 3)
-        smooth_m = 2.5 * np.linalg.norm(edges, axis=2).max() ** 2 / (8 * np.linalg.norm(points, axis=1).mean())
-    to_world = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])                     # body z -> world y
+        # (M, 3, 3)
+        edges = mesh.vertices[mesh.faces] - mesh.vertices[np.roll(mesh.faces, 1, axis=1)]
+        longest, radius = np.linalg.norm(edges, axis=2).max(), np.linalg.norm(points, axis=1).mean()
+        smooth_m = 2.5 * longest ** 2 / (8 * radius)
+    to_world = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # body z -> world y
 
     def heights(alpha, beta):
-        return points @ (_rotation([1, 0, 0], beta) @ to_world @ _rotation([0, 0, 1], alpha))[2]
+        return points @ (rotation([1, 0, 0], beta) @ to_world @ rotation([0, 0, 1], alpha))[2]
 
     def rest_height(alpha, beta):
         z = heights(alpha, beta)
@@ -263,7 +242,7 @@ def rolling_profile(mesh: Mesh, n: int = 180, step_deg: float = 0.05, smooth_m: 
     beta = 0.0
     for alpha in rolls:
         h = rest_height(alpha, beta)
-        for direction in (1, -1):                                                  # walk downhill, either way
+        for direction in (1, -1):  # walk downhill, either way
             while beta < np.radians(80) and beta > -np.radians(80):
                 h_next = rest_height(alpha, beta + direction * step)
                 if h_next >= h:
@@ -275,61 +254,3 @@ def rolling_profile(mesh: Mesh, n: int = 180, step_deg: float = 0.05, smooth_m: 
         contacts.append(mesh.vertices[int(z.argmin())])
     return {"roll_deg": np.degrees(rolls), "tilt_deg": np.array(tilts),
             "centroid_height_m": np.array(centroid_heights), "contact_body_m": np.array(contacts)}
-
-
-def write_obj(mesh: Mesh, path) -> None:
-    """Wavefront OBJ (metres): what pybullet.createCollisionShape / createVisualShape load."""
-    with open(path, "w") as f:
-        f.write("# rock shell, generated by shell.write_obj\n")
-        f.writelines(f"v {x:.7f} {y:.7f} {z:.7f}\n" for x, y, z in mesh.vertices)
-        f.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in mesh.faces)
-
-
-def write_stl(mesh: Mesh, path, scale: float = 1000.0) -> None:
-    """Binary STL, in millimetres by default (what slicers expect)."""
-    tri = mesh.vertices[mesh.faces] * scale                                        # (M, 3, 3)
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
-    record = np.zeros(len(tri), dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
-    record["n"], record["v"] = normal, tri
-    with open(path, "wb") as f:
-        f.write(b"rock shell, generated by shell.write_stl".ljust(80, b" "))
-        f.write(struct.pack("<I", len(tri)))
-        f.write(record.tobytes())
-
-
-def read_stl(path) -> np.ndarray:
-    """Triangles (M, 3, 3) of a binary STL, checking that the count matches the file size."""
-    data = open(path, "rb").read()
-    count = struct.unpack("<I", data[80:84])[0]
-    if len(data) != 84 + 50 * count:
-        raise ValueError(f"{path}: header says {count} triangles but the file has {len(data)} bytes")
-    record = np.frombuffer(data[84:], dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
-    return record["v"].astype(float)
-
-
-def plot_shell(mesh: Mesh, profile: dict | None = None, title: str = "", fig=None, column=(1, 1)):
-    """A 3-D view of the mesh and, below it, its rolling profile (tilt and centroid height over one turn).
-    column=(k, n) puts this shell in column k of n, so a gallery shares one figure."""
-    import matplotlib.pyplot as plt
-    k, n = column
-    fig = fig or plt.figure(figsize=(4 * n, 7))
-    ax = fig.add_subplot(2, n, k, projection="3d")
-    v = mesh.vertices * 1000
-    ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=mesh.faces, color="tab:orange", shade=True,
-                    linewidth=0, antialiased=False)
-    ax.view_init(elev=15, azim=-60)
-    ax.set_box_aspect(np.ptp(v, axis=0))
-    ax.set_xlabel("u = x (mm)")
-    ax.set_ylabel("v = y (mm)")
-    ax.set_zlabel("w = z, motor axis (mm)")
-    ax.set_title(title)
-    if profile is not None:
-        ax2 = fig.add_subplot(2, n, n + k)
-        ax2.plot(profile["roll_deg"], profile["tilt_deg"], label="motor-axis tilt (deg)")
-        ax2.plot(profile["roll_deg"], profile["centroid_height_m"] * 1000 - 60, label="centroid height - 60 (mm)")
-        ax2.axhline(0, color="k", lw=0.5)
-        ax2.set_xlabel("roll about the motor axis (deg)")
-        ax2.legend(loc="lower left", fontsize=8)
-    fig.tight_layout()
-    return fig

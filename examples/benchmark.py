@@ -5,15 +5,14 @@
 The bound: the same robot, terrain and sub-steps, with only stepSimulation called (no motor model, no
 observation, no reward). Their ratio is what our Python costs on top of the physics.
 """
-import os
-import sys
+import multiprocessing
 import time
 
 import numpy as np
 import pybullet as p
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import rock  # noqa: E402
+import examples
+import rock
 
 
 def run(steps=3000, terrains=("flat", "rough")) -> dict:
@@ -68,6 +67,44 @@ def vector_run(num_envs=16, steps=200, terrain="rough,flat") -> dict:
     return {"async_vector_env_steps_per_s": round(async_rate), "vec_rock_steps_per_s": round(ours)}
 
 
+def _spin(stop):
+    while not stop.is_set():                               # a CPU-bound process: another user's job
+        sum(range(10_000))
+
+
+def busy_policy_calls(calls=500, busy=2) -> dict:
+    """ms per call of the shipped policy on one observation, alone and while `busy` CPU-bound
+    processes hold the cores (PolicyController runs the call on one torch thread)."""
+    import train
+    policy = train.load_policy()
+    obs = np.zeros(rock.OBS_SIZE, np.float32)
+    result = {}
+    for label, load in (("idle", 0), (f"{busy} busy processes", busy)):
+        stop = multiprocessing.get_context("spawn").Event()
+        workers = [multiprocessing.get_context("spawn").Process(target=_spin, args=(stop,), daemon=True)
+                   for _ in range(load)]
+        for w in workers:
+            w.start()
+        time.sleep(1.0 if load else 0.0)
+        times = []
+        for _ in range(calls):
+            start = time.perf_counter()
+            policy(obs)
+            times.append((time.perf_counter() - start) * 1000)
+        stop.set()
+        for w in workers:
+            w.join()
+        result[label] = {"median_ms": round(float(np.median(times)), 3),
+                         "p99_ms": round(float(np.percentile(times, 99)), 3)}
+        print(f"policy call, {label}: median {result[label]['median_ms']:.3f} ms, "
+              f"99th percentile {result[label]['p99_ms']:.3f} ms over {calls} calls")
+    return result
+
+
 if __name__ == "__main__":
-    run()
+    parser = examples.cli(__doc__, seed=False, outputs=False)
+    parser.add_argument("--steps", type=int, default=3000, help="control steps per terrain")
+    args = parser.parse_args()
+    run(steps=args.steps)
     vector_run()
+    busy_policy_calls()

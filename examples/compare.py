@@ -3,7 +3,7 @@
     python examples/compare.py                         # shipped policy and int8 model
     python examples/compare.py runs/ship/checkpoint.pt # another checkpoint (float only)
 
-Tracking: rock.evaluate_tracking on rough terrain with domain randomisation, seeds from --first-seed (50001;
+Tracking: evaluate_tracking on rough terrain with domain randomisation, seeds from --first-seed (50001;
 training resets robot i first with seed + 1000 i, plus the iteration on a resume, so 64 robots reach up to about
 64000; 70001 on is clear of every run's), mean velocity along the command +- its standard error over episodes, and
 each policy minus the projection controller paired episode by episode on the same seeds. The rectangle: seeds 0-4 on
@@ -11,19 +11,70 @@ flat ground (--rectangle-seeds N: 0 to N-1; the robot's random start roll and pe
 mean time of the completed runs and the mean cross-track RMS. --jobs 2 evaluates two controllers at a time.
 """
 import functools
+import math
 import multiprocessing
 import os
-import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import rock  # noqa: E402
-import rectangle  # noqa: E402
+import rock
+from examples import rectangle
+
+
+def evaluate_tracking(controller, episodes: int = 10, seed: int = 50_001, terrain: str = "rough",
+                      randomize: bool = True, settle_s: float = 1.0, episode_s: float = 10.0,
+                      params: rock.RockParams | None = None) -> dict:
+    """The held-out score: episodes of random commands (resampled every 3-5 s), no forced
+    coasting.
+
+    After settle_s following each new command: mean velocity along the command (m/s), mean absolute
+    heading error of the velocity (deg, over samples faster than 2 cm/s), and the fraction of
+    samples within 30 deg of the command. Per-episode means too, for paired comparisons
+    (examples/compare.py)."""
+    env = rock.RockEnv(params=params, terrain=terrain, randomize=randomize, coast_steps=0,
+                  episode_s=episode_s)
+    along, heading, within, moving, per_episode, per_episode_heading = [], [], [], [], [], []
+    try:
+        for episode in range(episodes):
+            first, first_heading = len(along), len(heading)
+            obs, info = env.reset(seed=seed + episode)
+            if hasattr(controller, "reset"):
+                controller.reset()
+            command, since, truncated = info["command"], 0.0, False
+            while not truncated:
+                obs, _, terminated, truncated, info = env.step(controller(obs))
+                if terminated:
+                    break
+                changed = not np.array_equal(info["command"], command)
+                since = 0.0 if changed else since + env.params.control_period_s
+                command = info["command"]
+                if since < settle_s:
+                    continue
+                v = info["velocity"][:2]
+                speed = float(np.linalg.norm(v))
+                angle = math.degrees(abs(math.atan2(v[0] * command[1] - v[1] * command[0], v @ command)))
+                along.append(float(v @ command))
+                within.append(speed > 0.02 and angle <= 30.0)
+                moving.append(speed > 0.02)
+                if speed > 0.02:
+                    heading.append(angle)
+            per_episode.append(float(np.mean(along[first:])) if len(along) > first else 0.0)
+            per_episode_heading.append(float(np.mean(heading[first_heading:]))
+                                       if len(heading) > first_heading else float("nan"))
+    finally:
+        env.close()
+    spread = float(np.std(per_episode) / np.sqrt(max(1, len(per_episode) - 1)))
+    return {"velocity_along_m_s": float(np.mean(along)), "heading_error_deg": float(np.mean(heading)),
+            "velocity_along_standard_error": spread, "within_30deg": float(np.mean(within)),
+            "moving_fraction": float(np.mean(moving)), "per_episode_velocity_along_m_s": per_episode,
+            "per_episode_heading_error_deg": per_episode_heading, "samples": len(along),
+            "episodes": episodes, "terrain": terrain, "randomize": randomize}
 
 
 def rectangle_summary(controller, seeds, terrain="flat") -> dict:
     runs = [rectangle.run(controller, terrain=terrain, seed=s, plot=False) for s in seeds]
+    for r in runs:
+        r.pop("path"), r.pop("cross_track_m")
     done = [r for r in runs if r["completed"]]
     return {"completed": f"{len(done)}/{len(runs)}",
             "mean_time_s": round(float(np.mean([r["time_s"] for r in done])), 1) if done else None,
@@ -36,7 +87,7 @@ def rectangle_summary(controller, seeds, terrain="flat") -> dict:
 def evaluate(name, make_controller, episodes, seeds, first_seed=50_001) -> tuple:
     """One controller's tracking score and rectangle runs; make_controller() builds it (in a worker process)."""
     controller = make_controller()
-    score = rock.evaluate_tracking(controller, episodes=episodes, seed=first_seed, terrain="rough", randomize=True)
+    score = evaluate_tracking(controller, episodes=episodes, seed=first_seed, terrain="rough", randomize=True)
     return name, {**score, "rectangle": rectangle_summary(controller, seeds)}
 
 
@@ -94,7 +145,7 @@ def run(controllers=None, episodes=20, seeds=range(5), jobs=1, first_seed=50_001
 
 if __name__ == "__main__":
     import argparse
-    parser = argparse.ArgumentParser(description="projection controller against the learned policy")
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoint", nargs="?", help="a checkpoint instead of the shipped policy and int8 model")
     parser.add_argument("--episodes", type=int, default=20, help="tracking episodes per controller")
     parser.add_argument("--only", default="", help="comma-separated subset of projection,policy,int8")
@@ -103,15 +154,18 @@ if __name__ == "__main__":
     parser.add_argument("--first-seed", type=int, default=50_001,
                         help="seed of the first tracking episode (50001; 70001 and above no training run has used)")
     parser.add_argument("--rectangle-seeds", type=int, default=5, help="rectangle runs per controller, seeds 0..N-1")
+    parser.add_argument("--seed", type=int, default=0, help="first rectangle seed (default 0)")
     args = parser.parse_args()
     if args.rectangle_seeds < 1:
         parser.error(f"--rectangle-seeds {args.rectangle_seeds}: must be at least 1")
     if args.episodes < 1:
         parser.error(f"--episodes {args.episodes}: must be at least 1")
+    if args.checkpoint and not os.path.exists(args.checkpoint):
+        parser.error(f"checkpoint {args.checkpoint} does not exist")
     chosen = shipped_controllers(args.checkpoint)
     if args.only:
         unknown = set(args.only.split(",")) - set(chosen)
         if unknown:
             parser.error(f"--only {args.only}: {sorted(unknown)} not among {sorted(chosen)}")
         chosen = {name: chosen[name] for name in args.only.split(",")}
-    run(chosen, episodes=args.episodes, seeds=range(args.rectangle_seeds), jobs=args.jobs, first_seed=args.first_seed)
+    run(chosen, episodes=args.episodes, seeds=range(args.seed, args.seed + args.rectangle_seeds), jobs=args.jobs, first_seed=args.first_seed)

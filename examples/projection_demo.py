@@ -1,19 +1,18 @@
 """The projection controller (paper eq. 1-2) rolling ROCK toward eight directions, each from rest.
 
-    python examples/projection_demo.py        # writes docs/projection_demo.png
+    python examples/projection_demo.py        # writes runs/projection_demo/projection_demo.png
 """
 import math
-import os
-import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import rock  # noqa: E402
+import examples
+import rock
 
 
-def run(plot=True, seconds=4.0, directions=8, terrain="flat", seed=0, out_dir="docs") -> dict:
-    """Each run starts lying still with its rolling direction along +x and commands one direction."""
+def run(plot=True, seconds=4.0, directions=8, terrain="flat", seed=0, out_dir=None) -> dict:
+    """Each run starts lying still with its rolling direction along +x and commands one direction.
+    Returns each run's figures, the paths (N, 2) and (plot) the figure and its file."""
     env = rock.RockEnv(terrain=terrain, coast_steps=0, command_period_s=None, max_lean_deg=0.0)
     paths, results = [], []
     try:
@@ -37,10 +36,8 @@ def run(plot=True, seconds=4.0, directions=8, terrain="flat", seed=0, out_dir="d
             paths.append(path)
     finally:
         env.close()
-    out = {"runs": results}
+    out = {"runs": results, "paths": paths}
     if plot:
-        import matplotlib
-        matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         fig, ax = plt.subplots(figsize=(6, 6))
         for path, result in zip(paths, results):
@@ -53,12 +50,12 @@ def run(plot=True, seconds=4.0, directions=8, terrain="flat", seed=0, out_dir="d
         ax.set_ylabel("y (m)")
         ax.set_title(f"projection controller, {seconds:.0f} s toward each command (arrows), from rest")
         ax.legend(fontsize=7)
-        os.makedirs(out_dir, exist_ok=True)
-        out["plot"] = os.path.join(out_dir, "projection_demo.png")
-        fig.savefig(out["plot"], dpi=100, bbox_inches="tight")
-        plt.close(fig)
+        out["figure"] = fig
+        out["plot"] = examples.save(fig, out_dir, "projection_demo", "projection_demo.png")
     return out
 
 
 if __name__ == "__main__":
-    run()
+    args = examples.cli(__doc__).parse_args()
+    examples.script_backend()
+    run(seed=args.seed, out_dir=examples.DOCS if args.docs else args.out_dir)

@@ -1,18 +1,15 @@
 """The paper's experiment in simulation: an operator steers ROCK around a 2 m x 3 m rectangle.
 
     python examples/rectangle.py                          # projection controller, flat ground
-    python examples/rectangle.py policy rough             # the shipped policy, rough terrain
+    python examples/rectangle.py policy --terrain rough   # the shipped policy, rough terrain
 
 The operator model does what the person with the joystick did: it commands the direction from the robot toward
 the next corner, and moves on to the corner after it once the robot is within 0.2 m.
 """
-import os
-import sys
-
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import rock  # noqa: E402
+import examples
+import rock
 
 CORNERS = np.array([[-1.5, -1.0], [1.5, -1.0], [1.5, 1.0], [-1.5, 1.0]])   # 3 m x 2 m, centred on the terrain
 SWITCH_RADIUS_M = 0.2
@@ -47,8 +44,10 @@ def make_controller(controller):
     raise ValueError(f"controller={controller!r} must be 'projection', 'policy', 'int8' or a callable obs -> action")
 
 
-def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s=300.0, out_dir="docs",
-        randomize=False) -> dict:
+def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s=300.0,
+        out_dir=None, randomize=False) -> dict:
+    """One lap. Returns its figures, the path (N, 2), the cross-track error along it and (plot) the
+    figure and its file."""
     name = controller if isinstance(controller, str) else type(controller).__name__
     controller = make_controller(controller)
     env = rock.RockEnv(terrain=terrain, randomize=randomize, coast_steps=0, command_period_s=None, max_lean_deg=0.0)
@@ -86,9 +85,8 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
               "cross_track_rms_straights_m":                  # nan if the path never left the corners
                   round(float(np.sqrt(np.mean(straight ** 2))), 4) if len(straight) else float("nan")}
     print(result)
+    result["path"], result["cross_track_m"] = path, errors
     if plot:
-        import matplotlib
-        matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         fig, ax = plt.subplots(figsize=(6, 4.5))
         closed = np.vstack([CORNERS, CORNERS[:1]])
@@ -101,12 +99,15 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
         status = f"{result['time_s']:.1f} s, {result['mean_speed_m_s']:.2f} m/s" if completed else "not completed"
         ax.set_title(f"{name}, {terrain}: {status}, cross-track RMS {result['cross_track_rms_m']:.2f} m")
         ax.legend(loc="upper right", fontsize=8)
-        os.makedirs(out_dir, exist_ok=True)
-        result["plot"] = os.path.join(out_dir, f"rectangle_{name}_{terrain}.png")
-        fig.savefig(result["plot"], dpi=100, bbox_inches="tight")
-        plt.close(fig)
+        result["figure"] = fig
+        result["plot"] = examples.save(fig, out_dir, "rectangle", f"rectangle_{name}_{terrain}.png")
     return result
 
 
 if __name__ == "__main__":
-    run(*(sys.argv[1:3]))
+    parser = examples.cli(__doc__)
+    parser.add_argument("controller", nargs="?", default="projection", choices=["projection", "policy", "int8"])
+    parser.add_argument("--terrain", default="flat", choices=["flat", "rough"])
+    args = parser.parse_args()
+    examples.script_backend()
+    run(args.controller, args.terrain, seed=args.seed, out_dir=examples.DOCS if args.docs else args.out_dir)

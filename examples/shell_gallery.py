@@ -1,14 +1,11 @@
 """A sphere, the default ROCK shell and an exaggerated one, side by side, with their rolling profiles.
 
-    python examples/shell_gallery.py          # writes docs/shell_gallery.png and prints the figures
+    python examples/shell_gallery.py          # writes runs/shell_gallery/shell_gallery.png, prints figures
 """
-import os
-import sys
-
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import shell  # noqa: E402
+import examples
+import shell
 
 SHELLS = {
     "sphere": shell.ShellParams(half_length_m=0.0675, bulge=0.0, dent=0.0),
@@ -17,13 +14,59 @@ SHELLS = {
 }
 
 
-def run(plot=True, out_dir="docs", resolution=None) -> dict:
-    """Builds each shell, measures it, and (plot=True) saves out_dir/shell_gallery.png. Returns the figures."""
+def hull_departure(mesh: shell.Mesh, n_directions: int = 4000) -> np.ndarray:
+    """Per-vertex distance (m) from the mesh to the surface of its convex hull (0 where the hull
+    touches).
+
+    For a point x inside a convex body, the distance to its boundary is min over unit n of h(n) -
+    n.x, where h(n) = max_v n.v is the support function; we take the min over a Fibonacci sphere
+    plus the vertex normals."""
+    k = np.arange(n_directions) + 0.5
+    polar, azimuth = np.arccos(1 - 2 * k / n_directions), np.pi * (1 + 5 ** 0.5) * k
+    sphere = np.stack([np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth),
+                       np.cos(polar)], 1)
+    directions = np.concatenate([sphere, shell.vertex_normals(mesh)])                    # (D, 3)
+    support = (mesh.vertices @ directions.T).max(0)                                # (D,)
+    gaps = np.empty(len(mesh.vertices))
+    for start in range(0, len(mesh.vertices), 512):
+        block = mesh.vertices[start:start + 512] @ directions.T                    # (B, D)
+        gaps[start:start + 512] = (support[None] - block).min(1)
+    return np.maximum(gaps, 0.0)
+
+
+def plot_shell(mesh: shell.Mesh, profile: dict | None = None, title: str = "", fig=None, column=(1, 1)):
+    """A 3-D view of the mesh and, below it, its rolling profile (tilt and centroid height over one turn).
+    column=(k, n) puts this shell in column k of n, so a gallery shares one figure."""
+    import matplotlib.pyplot as plt
+    k, n = column
+    fig = fig or plt.figure(figsize=(4 * n, 7))
+    ax = fig.add_subplot(2, n, k, projection="3d")
+    v = mesh.vertices * 1000
+    ax.plot_trisurf(v[:, 0], v[:, 1], v[:, 2], triangles=mesh.faces, color="tab:orange", shade=True,
+                    linewidth=0, antialiased=False)
+    ax.view_init(elev=15, azim=-60)
+    ax.set_box_aspect(np.ptp(v, axis=0))
+    ax.set_xlabel("u = x (mm)")
+    ax.set_ylabel("v = y (mm)")
+    ax.set_zlabel("w = z, motor axis (mm)")
+    ax.set_title(title)
+    if profile is not None:
+        ax2 = fig.add_subplot(2, n, n + k)
+        ax2.plot(profile["roll_deg"], profile["tilt_deg"], label="motor-axis tilt (deg)")
+        ax2.plot(profile["roll_deg"], profile["centroid_height_m"] * 1000 - 60, label="centroid height - 60 (mm)")
+        ax2.axhline(0, color="k", lw=0.5)
+        ax2.set_xlabel("roll about the motor axis (deg)")
+        ax2.legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def run(plot=True, out_dir=None, resolution=None) -> dict:
+    """Builds each shell, measures it, and (plot=True) saves shell_gallery.png. Returns the
+    figures, the meshes, profiles and (plot) the figure and its path."""
     results = {}
     fig = None
     if plot:
-        import matplotlib
-        matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         fig = plt.figure(figsize=(13, 8))
     for k, (name, params) in enumerate(SHELLS.items()):
@@ -32,11 +75,11 @@ def run(plot=True, out_dir="docs", resolution=None) -> dict:
         mesh = shell.make_shell(params)
         profile = shell.rolling_profile(mesh, n=90)
         props = shell.mass_properties(mesh, mass_kg=0.172, thickness_m=params.wall_m)
-        results[name] = {
+        results[name] = {"mesh": mesh, "profile": profile,
             "tilt_min_deg": float(profile["tilt_deg"].min()),
             "tilt_max_deg": float(profile["tilt_deg"].max()),
             "centroid_height_span_mm": float(np.ptp(profile["centroid_height_m"]) * 1000),
-            "hull_departure_max_mm": float(shell.hull_departure(mesh).max() * 1000),
+            "hull_departure_max_mm": float(hull_departure(mesh).max() * 1000),
             "wall_inertia_diag_kg_m2": np.diag(props["inertia_kg_m2"]).round(7).tolist(),
         }
         print(f"{name:>15}: tilt {results[name]['tilt_min_deg']:+6.1f} .. {results[name]['tilt_max_deg']:+6.1f} deg, "
@@ -50,15 +93,15 @@ def run(plot=True, out_dir="docs", resolution=None) -> dict:
             print(f"{name:>15}: mesh volume error {results[name]['volume_error']:+.2%}, "
                   f"inertia error {results[name]['inertia_error']:+.2%} against the analytic sphere")
         if plot:
-            shell.plot_shell(mesh, profile, title=name, fig=fig, column=(k + 1, len(SHELLS)))
+            plot_shell(mesh, profile, title=name, fig=fig, column=(k + 1, len(SHELLS)))
     if plot:
-        os.makedirs(out_dir, exist_ok=True)
-        path = os.path.join(out_dir, "shell_gallery.png")
-        fig.savefig(path, dpi=90)
-        results["plot"] = path
-        print("saved", path)
+        results["figure"] = fig
+        results["plot"] = examples.save(fig, out_dir, "shell_gallery", "shell_gallery.png")
+        print("saved", results["plot"])
     return results
 
 
 if __name__ == "__main__":
-    run()
+    args = examples.cli(__doc__, seed=False).parse_args()
+    examples.script_backend()
+    run(out_dir=examples.DOCS if args.docs else args.out_dir)

@@ -1,23 +1,22 @@
 """Does an uneven shell steer better? Steering authority of the projection controller from a sphere to an
 exaggerated shell (the paper: a spherical shell "leaves few affordances for steering").
 
-    python examples/shell_sweep.py            # prints the table, writes docs/shell_sweep.png
+    python examples/shell_sweep.py            # prints the table, writes runs/shell_sweep/shell_sweep.png
 
 For each shell: the time to turn 90 degrees while rolling (roll along +x for 2 s, then command +y; the turn is
 done when the velocity has stayed within 30 degrees of +y for 0.5 s, counted from the start of that stretch; 10 s
 means it never turned), over seeds 0-4, and the
-tracking score on flat ground (rock.evaluate_tracking, 4 episodes).
+tracking score on flat ground (compare.evaluate_tracking, 4 episodes).
 """
 import math
-import os
-import sys
 from dataclasses import replace
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import rock  # noqa: E402
-import shell  # noqa: E402
+import examples
+import rock
+import shell
+from examples import compare
 
 SHELLS = [("sphere", replace(shell.ShellParams(), half_length_m=0.0675, bulge=0.0, dent=0.0))] + [
     (f"{a:.0%}", replace(shell.ShellParams(), bulge=a, dent=a)) for a in (0.0, 0.05, 0.1, 0.15, 0.2, 0.3)]
@@ -47,13 +46,14 @@ def turn_time_s(params: rock.RockParams, seed: int, limit_s=10.0) -> tuple:
         env.close()
 
 
-def run(plot=True, seeds=range(5), episodes=4, out_dir="docs") -> list:
+def run(plot=True, seeds=range(5), episodes=4, out_dir=None) -> list:
+    """One row per shell; with plot, a last row {"plot": path, "figure": fig}."""
     rows = []
     for name, shape in SHELLS:
         params = rock.RockParams(shape=shape)
         turns = [turn_time_s(params, seed) for seed in seeds]
         times = np.array([t for t, _ in turns])
-        score = rock.evaluate_tracking(rock.ProjectionController(), episodes=episodes, seed=0, terrain="flat",
+        score = compare.evaluate_tracking(rock.ProjectionController(), episodes=episodes, seed=0, terrain="flat",
                                        randomize=False, params=params)
         rows.append({"shell": name, "bulge_dent": shape.bulge, "median_turn_s": float(np.median(times)),
                      "turned": f"{int((times < 10.0).sum())}/{len(times)}",
@@ -62,8 +62,6 @@ def run(plot=True, seeds=range(5), episodes=4, out_dir="docs") -> list:
                      "heading_error_deg": round(score["heading_error_deg"], 1)})
         print(rows[-1])
     if plot:
-        import matplotlib
-        matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.5))
         labels = [r["shell"] for r in rows]
@@ -78,13 +76,14 @@ def run(plot=True, seeds=range(5), episodes=4, out_dir="docs") -> list:
         ax2.set_xlabel("shell")
         fig.suptitle("projection controller, flat ground: steering authority against shell unevenness")
         fig.tight_layout()
-        os.makedirs(out_dir, exist_ok=True)
-        path = os.path.join(out_dir, "shell_sweep.png")
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        rows.append({"plot": path})
+        rows.append({"plot": examples.save(fig, out_dir, "shell_sweep", "shell_sweep.png"),
+                     "figure": fig})
     return rows
 
 
 if __name__ == "__main__":
-    run()
+    parser = examples.cli(__doc__, seed=False)
+    parser.add_argument("--seeds", type=int, default=5, help="turning runs per shell, seeds 0..N-1")
+    args = parser.parse_args()
+    examples.script_backend()
+    run(seeds=range(args.seeds), out_dir=examples.DOCS if args.docs else args.out_dir)

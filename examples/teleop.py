@@ -4,15 +4,13 @@
 
 The camera follows the robot; the green line is the commanded direction.
 """
-import os
-import sys
 import time
 
 import numpy as np
 import pybullet as p
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-import rock  # noqa: E402
+import examples
+import rock
 
 ARROWS = {p.B3G_UP_ARROW: (0, 1), p.B3G_DOWN_ARROW: (0, -1), p.B3G_LEFT_ARROW: (-1, 0), p.B3G_RIGHT_ARROW: (1, 0)}
 
@@ -37,15 +35,17 @@ def load_controllers() -> dict:
     return controllers
 
 
-def run(terrain="flat", max_steps=None):
-    """Until q (or max_steps control steps, for a scripted check) in the GUI."""
-    env = rock.RockEnv(render_mode="human", terrain=terrain, coast_steps=0, command_period_s=None, max_lean_deg=0.0)
+def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
+    """Until q (or max_steps control steps) in the GUI; render_mode=None runs it headless (no keys).
+    Returns the steps taken and the path (N, 2)."""
+    env = rock.RockEnv(render_mode=render_mode, terrain=terrain, coast_steps=0, command_period_s=None,
+                       max_lean_deg=0.0, episode_s=1e5)
     controllers = load_controllers()
     names = list(controllers)
     active = 0
     jump = rock.JumpManeuver()
-    obs, info = env.reset(seed=0, options={"yaw": 0.0, "command": (1.0, 0.0)})
-    line = -1
+    obs, info = env.reset(seed=seed, options={"yaw": 0.0, "command": (1.0, 0.0)})
+    line, path = -1, [info["position"][:2]]
     print(__doc__)
     try:
         steps = 0
@@ -70,13 +70,19 @@ def run(terrain="flat", max_steps=None):
                 print("episode ended:", info["reason"])
                 obs, info = env.reset()
             position = info["position"]
+            path.append(position[:2])
             tip = position + 0.4 * np.array([*env.command, 0.0])
             line = p.addUserDebugLine(position, tip, [0, 0.8, 0], 3, replaceItemUniqueId=line,
                                       physicsClientId=env.client)
-            time.sleep(max(0.0, env.params.control_period_s - (time.time() - start)))
+            if render_mode == "human":                       # real time for the person at the keys
+                time.sleep(max(0.0, env.params.control_period_s - (time.time() - start)))
     finally:
         env.close()
+    return {"steps": steps, "path": np.array(path)}
 
 
 if __name__ == "__main__":
-    run(*sys.argv[1:2])
+    parser = examples.cli(__doc__, outputs=False)
+    parser.add_argument("--terrain", default="flat", choices=["flat", "rough"])
+    args = parser.parse_args()
+    run(args.terrain, seed=args.seed)

@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 import pybullet as p
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
 
 
 def test_jump_leaves_the_ground_long_and_high_enough(tmp_path):
-    import jump
+    from examples import jump
     result = jump.run(plot=True, out_dir=str(tmp_path))
     assert result["left_ground"]
     assert result["airborne_ms"] >= 100.0                      # issue target: >= 100 ms with no contact at all
@@ -20,26 +19,26 @@ def test_jump_leaves_the_ground_long_and_high_enough(tmp_path):
 
 
 def test_no_jump_without_enough_voltage():
-    import jump
+    from examples import jump
     assert not jump.run(plot=False, volts=1.0)["left_ground"]  # 1 V cannot spin past the lift-off speed
 
 
 def test_smoke_snapshots(tmp_path):
-    import snapshots
+    from examples import snapshots
     result = snapshots.run(out_dir=str(tmp_path), seconds=0.6)
     assert result["turn_frames"] >= 2 and result["turn_robot_pixels"] > 100
     assert os.path.exists(result["jump_plot"])
 
 
 def test_smoke_shell_sweep(tmp_path, monkeypatch):
-    import shell_sweep
+    from examples import shell_sweep
     monkeypatch.setattr(shell_sweep, "SHELLS", shell_sweep.SHELLS[:1] + shell_sweep.SHELLS[4:5])
     rows = shell_sweep.run(plot=True, seeds=[0], episodes=1, out_dir=str(tmp_path))
     assert [r["shell"] for r in rows[:2]] == ["sphere", "15%"] and os.path.exists(rows[-1]["plot"])
 
 
 def test_teleop_keys_to_direction():
-    import teleop
+    from examples import teleop
     down = p.KEY_IS_DOWN
     assert np.allclose(teleop.direction_from_keys({p.B3G_UP_ARROW: down}, (1, 0)), (0, 1))
     both = teleop.direction_from_keys({p.B3G_UP_ARROW: down, p.B3G_RIGHT_ARROW: down}, (1, 0))
@@ -50,18 +49,18 @@ def test_teleop_keys_to_direction():
 
 
 def test_smoke_compare():
-    import compare
+    from examples import compare
     import rock
     results = compare.run({"projection": rock.ProjectionController}, episodes=1, seeds=[0], first_seed=70_001)
     assert results["projection"]["rectangle"]["completed"] in ("0/1", "1/1")
-    alone = rock.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=70_001)   # first_seed reaches it
+    alone = compare.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=70_001)   # first_seed reaches it
     assert results["projection"]["per_episode_velocity_along_m_s"] == alone["per_episode_velocity_along_m_s"]
-    other = rock.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=50_001)
+    other = compare.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=50_001)
     assert other["per_episode_velocity_along_m_s"] != alone["per_episode_velocity_along_m_s"]
 
 
 def test_paired_difference_by_hand():
-    import compare
+    from examples import compare
     results = {"projection": {"per_episode_velocity_along_m_s": [0.1, 0.2, 0.3],
                               "per_episode_heading_error_deg": [60.0, float("nan"), 50.0]},
                "policy": {"per_episode_velocity_along_m_s": [0.2, 0.2, 0.5],

@@ -9,8 +9,8 @@ import pybullet as p
 import pytest
 
 import rock
+from examples import compare
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
 
 
 def quat_about(axis, angle):
@@ -181,7 +181,7 @@ def test_robot_rests_on_its_shell():
 
 
 def test_projection_controller_tracks_on_flat_ground():
-    score = rock.evaluate_tracking(rock.ProjectionController(), episodes=2, seed=0, terrain="flat", randomize=False)
+    score = compare.evaluate_tracking(rock.ProjectionController(), episodes=2, seed=0, terrain="flat", randomize=False)
     assert score["velocity_along_m_s"] > 0.2
     assert score["heading_error_deg"] < 60
     per_episode = score["per_episode_velocity_along_m_s"]
@@ -191,14 +191,14 @@ def test_projection_controller_tracks_on_flat_ground():
 
 
 def test_smoke_rectangle_projection(tmp_path):
-    import rectangle
+    from examples import rectangle
     result = rectangle.run("projection", "flat", seed=0, plot=True, out_dir=str(tmp_path), time_limit_s=60)
     assert result["completed"] and os.path.exists(result["plot"])
     assert result["mean_speed_m_s"] == pytest.approx(10.0 / result["time_s"], rel=1e-3)
 
 
 def test_cross_track_by_hand():
-    import rectangle
+    from examples import rectangle
     points = np.array([[0.0, -1.0], [0.0, 0.0], [2.0, -1.0], [-1.5, 1.5]])
     assert np.allclose(rectangle.cross_track_m(points), [0.0, 1.0, 0.5, 0.5])
     # corners at (+-1.5, +-1): 1.5, 0.14, exactly 0.5 and 0.6 m from the nearest one
@@ -207,13 +207,13 @@ def test_cross_track_by_hand():
 
 
 def test_smoke_benchmark():
-    import benchmark
+    from examples import benchmark
     result = benchmark.run(steps=50, terrains=("flat",))
     assert result["flat"]["env_steps_per_s"] > 0
 
 
 def test_smoke_projection_demo(tmp_path):
-    import projection_demo
+    from examples import projection_demo
     out = projection_demo.run(plot=True, seconds=1.0, directions=2, out_dir=str(tmp_path))
     assert len(out["runs"]) == 2 and os.path.exists(out["plot"])
     assert out["runs"][0]["along_m"] > 0.1            # along its rolling direction it moves off at once

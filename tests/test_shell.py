@@ -1,10 +1,10 @@
 import os
-import sys
 
 import numpy as np
 import pytest
 
 import shell
+from examples import print_shell, shell_gallery
 
 SPHERE = shell.ShellParams(radius_m=0.07, half_length_m=0.07, bulge=0.0, dent=0.0)
 
@@ -71,19 +71,22 @@ def test_tilt_changes_sign_within_a_turn_and_sphere_stays_level():
 
 
 def test_hull_departure_is_zero_for_a_sphere_and_grows_with_the_dent():
-    assert shell.hull_departure(shell.make_shell(SPHERE)).max() < 1e-9
-    default = shell.hull_departure(shell.make_shell(shell.ShellParams())).max()
-    deep = shell.hull_departure(shell.make_shell(shell.ShellParams(bulge=0.3, dent=0.3))).max()
+    assert shell_gallery.hull_departure(shell.make_shell(SPHERE)).max() < 1e-9
+    default = shell_gallery.hull_departure(shell.make_shell(shell.ShellParams())).max()
+    deep = shell_gallery.hull_departure(shell.make_shell(shell.ShellParams(bulge=0.3, dent=0.3))).max()
     assert 1e-4 < default < deep
 
 
 def test_stl_round_trip_and_obj(tmp_path):
     mesh = shell.make_shell(shell.ShellParams(n_around=16, n_rings=4))
-    shell.write_stl(mesh, tmp_path / "s.stl")
-    triangles = shell.read_stl(tmp_path / "s.stl")
+    print_shell.write_stl(mesh, tmp_path / "s.stl")
+    triangles = print_shell.read_stl(tmp_path / "s.stl")
     assert triangles.shape == (len(mesh.faces), 3, 3)
+    (tmp_path / "short.stl").write_bytes(b"solid")
+    with pytest.raises(ValueError, match="short.stl: 5 bytes is too short"):
+        print_shell.read_stl(tmp_path / "short.stl")
     assert np.allclose(triangles / 1000, mesh.vertices[mesh.faces], atol=1e-7)
-    shell.write_obj(mesh, tmp_path / "s.obj")
+    print_shell.write_obj(mesh, tmp_path / "s.obj")
     lines = open(tmp_path / "s.obj").read().splitlines()
     assert sum(line.startswith("v ") for line in lines) == len(mesh.vertices)
     assert sum(line.startswith("f ") for line in lines) == len(mesh.faces)
@@ -91,7 +94,7 @@ def test_stl_round_trip_and_obj(tmp_path):
 
 def test_printable_halves_are_closed_walls():
     params = shell.ShellParams()
-    halves = shell.printable_halves(params)
+    halves = print_shell.printable_halves(params)
     outer = shell.make_shell(params)
     volumes = []
     for half in halves:
@@ -107,7 +110,8 @@ def test_printable_halves_are_closed_walls():
 
 @pytest.mark.parametrize("field, value", [("radius_m", -0.01), ("half_length_m", 0.0), ("dent", 0.95),
                                           ("bulge", -0.1), ("n_around", 7), ("n_around", 4), ("n_rings", 2),
-                                          ("wall_m", 0.05), ("radius_m", float("nan"))])
+                                          ("wall_m", 0.05), ("radius_m", float("nan")),
+                                          ("radius_m", "0.06"), ("n_rings", True)])
 def test_bad_parameters_raise_with_name_value_and_range(field, value):
     with pytest.raises(ValueError) as error:
         shell.make_shell(shell.ShellParams(**{field: value}))
@@ -115,8 +119,6 @@ def test_bad_parameters_raise_with_name_value_and_range(field, value):
 
 
 def test_smoke_shell_gallery(tmp_path):
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "examples"))
-    import shell_gallery
     results = shell_gallery.run(plot=True, out_dir=str(tmp_path), resolution=(32, 8))
     assert os.path.getsize(results["plot"]) > 10_000
     assert abs(results["sphere"]["tilt_max_deg"]) < 0.5 < results["default (ROCK)"]["tilt_max_deg"]

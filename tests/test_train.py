@@ -45,7 +45,6 @@ def test_tiny_training_checkpoints_loads_and_resumes(tmp_path):
     result = train.train(tiny(tmp_path))
     assert result["iteration"] == 2 and os.path.exists(result["checkpoint"])
     assert not os.path.exists(result["checkpoint"] + ".tmp")
-    assert os.path.exists(tmp_path / "run" / "learning_curve.png")
     policy = train.load_policy(result["checkpoint"])
     action = policy(np.zeros(rock.OBS_SIZE, np.float32))
     assert action.shape == (1,) and -1 <= action[0] <= 1
@@ -67,35 +66,14 @@ def test_same_seed_same_first_iteration_losses(tmp_path):
 
 def test_wrong_shape_checkpoint_raises(tmp_path):
     result = train.train(tiny(tmp_path, total_steps=64, hidden="32,16"))
-    with pytest.raises(ValueError, match=r"hidden layers \(32, 16\)"):
-        train.load_policy(result["checkpoint"])
-    with pytest.raises(ValueError, match="hidden layers"):
+    assert train.load_policy(result["checkpoint"]).model.hidden == (32, 16)     # the shape it stores
+    with pytest.raises(ValueError, match="other settings.*'hidden': \\('32,16', '512,256,128'\\)"):
         train.train(tiny(tmp_path, total_steps=128, resume=result["checkpoint"]))
-    state = torch.load(result["checkpoint"], weights_only=False)
-    state["obs_spec"] = state["obs_spec"][:-1]
+    state = torch.load(result["checkpoint"], weights_only=True)
+    state["obs_spec"] = state["obs_spec"][::-1]
     torch.save(state, tmp_path / "other_obs.pt")
-    with pytest.raises(ValueError, match="observation definition"):
-        train.load_policy(tmp_path / "other_obs.pt", hidden=(32, 16))
-
-
-def test_behaviour_clone_fits_the_projection_controller():
-    env = rock.RockEnv(coast_steps=0)
-    obs, _ = env.reset(seed=2)
-    controller = rock.ProjectionController()
-    rows, labels = [], []
-    for _ in range(400):
-        action = controller(obs)
-        rows.append(obs)
-        labels.append(action)
-        obs, *_ = env.step(action)
-    env.close()
-    torch.manual_seed(0)
-    model = train.ActorCritic()
-    obs_array, actions = np.array(rows, np.float32), np.array(labels, np.float32)
-    with torch.no_grad():
-        before = float(((model.actor(torch.as_tensor(obs_array)).clamp(-1, 1) - torch.as_tensor(actions)) ** 2).mean())
-    after = train.behaviour_clone(model, obs_array, actions, epochs=40)
-    assert after < 0.1 * before and after < 0.02
+    with pytest.raises(ValueError, match="observation definition differs.*position 0: .*'last_action'"):
+        train.load_policy(tmp_path / "other_obs.pt")
 
 
 def test_ship_keeps_the_policy_and_drops_the_optimiser(tmp_path):
@@ -108,67 +86,64 @@ def test_ship_keeps_the_policy_and_drops_the_optimiser(tmp_path):
 
 
 def test_reward_override_names_are_checked():
-    assert train.reward_weights(train.TrainConfig(reward="misalignment=-20"))["misalignment"] == -20.0
+    assert train.reward_weights("misalignment=-20")["misalignment"] == -20.0
     with pytest.raises(ValueError, match="speed"):
-        train.reward_weights(train.TrainConfig(reward="speed=1"))
+        train.TrainConfig(reward="speed=1")
 
 
-def test_critic_warmup_leaves_the_actor_as_it_was(tmp_path):
-    torch.manual_seed(0)
-    initial = train.ActorCritic(init_std=0.5)        # the seed-0 network train() builds first
-    result = train.train(tiny(tmp_path, total_steps=64, critic_warmup_iterations=1, init_std=0.5))
-    state = torch.load(result["checkpoint"], weights_only=False)["model"]
-    for name, value in initial.state_dict().items():
-        if name.startswith("actor") or name == "log_std":
-            assert torch.equal(state[name], value), name
-    assert not torch.equal(state["critic.0.weight"], initial.state_dict()["critic.0.weight"])
-
-
-def test_projection_actions_match_the_projection_controller():
-    rng = np.random.default_rng(3)
-    env = rock.RockEnv(terrain="flat", coast_steps=0)
-    try:
-        obs, _ = env.reset(seed=2)
-        batch = []
-        for _ in range(200):
-            obs, *_ = env.step(rng.uniform(-1, 1, 1))
-            batch.append(obs)
-    finally:
-        env.close()
-    batch = np.array(batch)
-    expected = np.array([rock.ProjectionController()(o) for o in batch])       # fresh, so kd plays no part
-    np.testing.assert_allclose(train.projection_actions(batch), expected, atol=1e-6)
-    assert 0.05 < np.mean(np.abs(expected) == 1.0) < 0.95                     # both saturated and linear cases
-    # The smooth teacher, by hand for motor angle 0 and projection angle e: kp e / 21 clipped, and within 0.5 rad
-    # of e = +-pi at most (pi - |e|) / 0.5 in size.
-    col = rock.OBS_INDEX
-    errors = np.array([0.2, -0.5, 2.0, np.pi - 0.25, np.pi - 0.05, -np.pi + 0.05])
-    frames = np.zeros((len(errors), rock.OBS_SIZE), np.float32)
-    frames[:, col["cos_motor_angle"]] = 1.0
-    frames[:, col["sin_projection_angle"]], frames[:, col["cos_projection_angle"]] = np.sin(errors), np.cos(errors)
-    smooth = train.projection_actions(frames, ramp_rad=0.5)[:, 0]
-    np.testing.assert_allclose(smooth, [4 / 21, -10 / 21, 1.0, 0.5, 0.1, -0.1], atol=1e-5)
-    np.testing.assert_allclose(train.projection_actions(frames)[3:, 0], [1.0, 1.0, -1.0], atol=1e-6)  # it jumps
-
-
-def test_imitation_weight_falls_linearly_to_its_end_fraction():
-    config = train.TrainConfig(imitation_coef=2.0, imitation_end=0.2)
-    # 11 iterations: 2.0 at the first, 2.0 * 0.2 = 0.4 at the last, 2.0 * (1 - 0.8 * 0.5) = 1.2 half way
-    assert [round(train.imitation_weight(config, k, 11), 9) for k in (0, 5, 10)] == [2.0, 1.2, 0.4]
-    assert train.imitation_weight(train.TrainConfig(imitation_coef=1.5), 7, 11) == 1.5      # default end: constant
-    assert train.imitation_weight(config, 0, 1) == 2.0                                        # one iteration
-
-
-@pytest.mark.parametrize("field, value", [("imitation_end", 1.5), ("gamma", float("nan")), ("num_workers", 9),
-                                          ("teacher_ramp_rad", -0.1), ("total_steps", 0)])
+@pytest.mark.parametrize("field, value", [("gamma", float("nan")), ("num_workers", 9), ("total_steps", 0),
+                                          ("checkpoint_every", 0), ("max_grad_norm", -1.0),
+                                          ("entropy_coef", float("nan")), ("learning_rate", "0.1")])
 def test_bad_config_values_name_the_field_and_its_range(field, value):
     with pytest.raises(ValueError, match=rf"TrainConfig\.{field} = .* outside the allowed range \["):
         train.TrainConfig(num_envs=8, **{field: value})
 
 
-def test_rough_robots_get_the_rough_imitation_factor():
-    config = train.TrainConfig(imitation_rough=0.2)
-    weights = train.robot_imitation_weights(config, ["rough", "flat", "rough", "flat"])
-    assert weights.tolist() == pytest.approx([0.2, 1.0, 0.2, 1.0])
-    # the training batch is flattened from (T, N) as row t * N + robot, so np.tile(weights, T) follows the robots
-    assert np.tile(weights, 3).reshape(3, 4)[:, 0].tolist() == pytest.approx([0.2] * 3)
+def test_resume_restores_the_checkpoints_settings_and_keeps_each_log_row_once(tmp_path):
+    first = train.train(tiny(tmp_path, total_steps=3 * 64, checkpoint_every=2))
+    state = torch.load(first["checkpoint"], weights_only=True)
+    state["iteration"], state["steps"] = 2, 128                  # as if killed after iteration 3's row
+    torch.save(state, first["checkpoint"])
+    config = train.config_from_args({"resume": first["checkpoint"], "total_steps": 4 * 64})
+    assert config.run_dir == str(tmp_path / "run") and config.checkpoint_every == 2
+    with pytest.raises(SystemExit, match="num_envs"):
+        train.config_from_args({"resume": first["checkpoint"], "num_envs": 8})
+    train.train(config)
+    rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4]
+
+
+@pytest.mark.parametrize("content", [b"", b"not a checkpoint", b"PK\x03\x04 truncated zip"])
+def test_corrupt_checkpoints_name_the_file(tmp_path, content):
+    path = tmp_path / "bad.pt"
+    path.write_bytes(content)
+    with pytest.raises(ValueError, match="bad.pt: not a readable rock checkpoint"):
+        train.load_policy(path)
+
+
+def test_a_checkpoint_that_runs_code_is_refused(tmp_path):
+    class Payload:
+        def __reduce__(self):
+            return (os.system, ("touch " + str(tmp_path / "ran"),))
+    torch.save({"model": Payload()}, tmp_path / "evil.pt")
+    with pytest.raises(ValueError, match="evil.pt"):
+        train.load_policy(tmp_path / "evil.pt")
+    assert not (tmp_path / "ran").exists()
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "state_dict.pt")
+    with pytest.raises(ValueError, match=r"state_dict.pt: not a rock checkpoint \(missing"):
+        train.load_policy(tmp_path / "state_dict.pt")
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("terrains", "flat,bumpy", "bumpy"), ("hidden", "512,,128", "comma-separated integers"),
+    ("activation", "gelu", "gelu"), ("reward", "misalignment", "name=number"),
+    ("minibatches", 8, "minibatches")])
+def test_bad_settings_are_refused_before_any_work(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        train.TrainConfig(num_envs=2, steps_per_env=4, **{field: value})
+
+
+def test_help_shows_each_field_docstring():
+    docs = train.field_docs(train.TrainConfig)
+    assert docs["gae_lambda"].startswith("GAE lambda")
+    assert len(docs) == len(train.TrainConfig.__dataclass_fields__)

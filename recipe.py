@@ -1,0 +1,165 @@
+"""A training recipe on top of plain PPO: the projection controller as a teacher.
+
+    python recipe.py --warm-start-steps 200000 --imitation-coef 1 --run-dir runs/teacher
+    python recipe.py --help              # the recipe's settings, then train.py's
+
+Read it as a diff against train.py, which it reaches only through train.Extension:
+  * warm_start: the robots are driven by the teacher (plus action noise) for warm_start_steps, and
+    the actor is fitted to the teacher's clean actions (behaviour cloning) before PPO starts;
+  * minibatch_loss: + imitation_coef x mean (clip(actor mean) - teacher action)^2 on the rollout's
+    own states (behaviour-regularised PPO, as DAPG does with demonstrations), its weight falling
+    linearly to imitation_end by the last iteration and scaled by imitation_rough on rough ground;
+    and for the first critic_warmup_iterations only the critic learns (the actor keeps its cloning).
+The teacher is rock.ProjectionController with its jump from +1 to -1 at an angle error of +-pi made
+a ramp teacher_ramp_rad wide: a network that imitates the jump grows a slope so steep that the int8
+input step alone moves its action by 0.09 (docs/DESIGN.md).
+"""
+from dataclasses import asdict, dataclass
+import argparse
+
+import numpy as np
+import torch
+
+import rock
+import shell
+import train
+
+
+@dataclass
+class RecipeConfig:
+    """The teacher recipe's settings; all zero is plain PPO."""
+    warm_start_steps: int = 0
+    """Environment steps driven by the teacher whose actions the actor clones before PPO;
+    50k-300k."""
+    warm_start_noise: float = 0.3
+    """Std of the noise added to the teacher's actions while collecting, so the data covers
+    recoveries."""
+    imitation_coef: float = 0.0
+    """Weight of the imitation term; 0.3-3 keeps the teacher's steering while PPO still moves the
+    policy where its advantages are clear. 0: none."""
+    imitation_end: float = 1.0
+    """The imitation weight at the last iteration as a fraction of imitation_coef (linear); 0-1."""
+    imitation_rough: float = 1.0
+    """The imitation weight on rough-ground robots as a fraction of the flat ones'; 0-1."""
+    teacher_ramp_rad: float = 0.5
+    """Width of the ramp that replaces the teacher's jump at an error of +-pi; 0 keeps the jump."""
+    critic_warmup_iterations: int = 0
+    """First PPO iterations that train only the critic, so the cloned actor is not moved by the
+    advantages of a value function that has not learnt yet; 0 or 10-50 after a warm start."""
+
+    def __post_init__(self):
+        shell.check_ranges(self, {
+            "warm_start_steps": (0, 1e9), "warm_start_noise": (0.0, 2.0), "imitation_coef": (0.0, 100.0),
+            "imitation_end": (0.0, 1.0), "imitation_rough": (0.0, 1.0),
+            "teacher_ramp_rad": (0.0, np.pi), "critic_warmup_iterations": (0, 1e6)})
+
+
+def projection_actions(obs, ramp_rad=0.0) -> np.ndarray:
+    """rock.ProjectionController's action (kd = 0: a pure function of the newest frame) for a batch
+    (B, 45). ramp_rad > 0: the jump from +1 to -1 at e = +-pi becomes a ramp over the last ramp_rad
+    on each side (|action| <= (pi - |e|) / ramp_rad)."""
+    error = rock.projection_error(obs)                                                     # (B,)
+    gain = rock.ProjectionController().kp
+    action = np.clip(gain * error / rock.ACTION_SCALE_RAD_S, -1.0, 1.0)                    # (B,)
+    if ramp_rad > 0:
+        action = np.sign(error) * np.minimum(np.abs(action), (np.pi - np.abs(error)) / ramp_rad)
+    return action[:, None].astype(np.float32)                                              # (B, 1)
+
+
+def collect_demonstrations(envs, obs, steps, noise, rng, ramp_rad=0.0):
+    """Observations and the teacher's actions on them, executing those actions plus noise."""
+    all_obs, all_actions = [], []
+    for _ in range(max(1, steps // len(obs))):
+        labels = projection_actions(obs, ramp_rad)                                         # (N, 1)
+        executed = np.clip(labels + noise * rng.standard_normal(labels.shape), -1, 1).astype(np.float32)
+        (next_obs, *_), _ = envs.step(executed)
+        all_obs.append(obs)
+        all_actions.append(labels)
+        obs = next_obs
+    return np.concatenate(all_obs), np.concatenate(all_actions), obs
+
+
+def behaviour_clone(model, obs, actions, epochs=20, batch=512, lr=1e-3) -> float:
+    """Fits the actor's mean (clipped like the deployed policy) to actions by mean squared error."""
+    optimizer = torch.optim.Adam(model.actor.parameters(), lr=lr)
+    obs, actions = torch.as_tensor(obs), torch.as_tensor(actions)
+    for _ in range(epochs):
+        for index in torch.randperm(len(obs)).split(batch):
+            loss = ((model.actor(obs[index]).clamp(-1, 1) - actions[index]) ** 2).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    with torch.no_grad():
+        return float(((model.actor(obs).clamp(-1, 1) - actions) ** 2).mean())
+
+
+def imitation_weight(config: RecipeConfig, iteration: int, iterations: int) -> float:
+    """imitation_coef times a linear ramp from 1 at the first iteration (0) to imitation_end at the
+    last."""
+    progress = iteration / max(1, iterations - 1)
+    return config.imitation_coef * (1.0 - (1.0 - config.imitation_end) * progress)
+
+
+def robot_imitation_weights(config: RecipeConfig, terrains) -> np.ndarray:
+    """Each robot's factor on the imitation term: 1 on flat ground, imitation_rough elsewhere."""
+    return np.array([1.0 if t == "flat" else config.imitation_rough for t in terrains], np.float32)
+
+
+class Recipe(train.Extension):
+    """The teacher recipe as a train.Extension."""
+
+    def __init__(self, config: RecipeConfig, train_config: train.TrainConfig):
+        self.config, self.value_coef = config, train_config.value_coef
+        terrains = train_config.terrains.split(",")              # as train.VecRock deals them out
+        robots = [terrains[i % len(terrains)] for i in range(train_config.num_envs)]
+        self.robot_weights = torch.as_tensor(robot_imitation_weights(config, robots))    # (N,)
+
+    def settings(self) -> dict:
+        return asdict(self.config)
+
+    def warm_start(self, model, envs, obs, train_config):
+        if not self.config.warm_start_steps:
+            return obs, 0
+        demo_obs, demo_actions, obs = collect_demonstrations(
+            envs, obs, self.config.warm_start_steps, self.config.warm_start_noise,
+            np.random.default_rng(train_config.seed), self.config.teacher_ramp_rad)
+        torch.set_num_threads(2)
+        mse = behaviour_clone(model, demo_obs, demo_actions)
+        print(f"warm start: {len(demo_obs)} teacher steps, imitation MSE {mse:.4f}", flush=True)
+        return obs, len(demo_obs)
+
+    def minibatch_loss(self, loss, mean, value, batch, iteration, iterations):
+        c = self.config
+        if c.imitation_coef:
+            teacher = torch.as_tensor(projection_actions(batch["obs"].numpy(), c.teacher_ramp_rad))
+            squared = ((mean.clamp(-1, 1) - teacher) ** 2).squeeze(-1)                     # (B,)
+            weight = imitation_weight(c, iteration, iterations)
+            loss = loss + weight * (self.robot_weights[batch["robot"]] * squared).mean()
+        if iteration < c.critic_warmup_iterations:  # the critic alone; the actor keeps its cloning
+            return self.value_coef * ((value - batch["returns"]) ** 2).mean(), False
+        return loss, True
+
+
+def main(argv=None):
+    cli = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    train.add_config_flags(cli.add_argument_group("recipe"), RecipeConfig)
+    train.add_config_flags(cli.add_argument_group("PPO (train.py)"), train.TrainConfig)
+    args = vars(cli.parse_args(argv))
+    names = set(RecipeConfig.__dataclass_fields__)
+    recipe_args = {k: v for k, v in args.items() if k in names}
+    try:
+        config = train.config_from_args({k: v for k, v in args.items() if k not in names})
+        if config.resume:
+            saved = train.load_checkpoint(config.resume).get("extension", {})
+            clash = {k: (v, saved.get(k)) for k, v in recipe_args.items() if saved.get(k) != v}
+            if clash:
+                cli.error(f"--resume: the checkpoint's recipe differs (given, saved): {clash}")
+            recipe_args = saved
+        return train.train(config, Recipe(RecipeConfig(**recipe_args), config))
+    except ValueError as error:
+        cli.error(str(error))
+
+
+if __name__ == "__main__":
+    print(main())
