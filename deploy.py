@@ -1,7 +1,7 @@
 """Export the policy to a full-int8 TensorFlow Lite model, check it in the TFLite Micro runtime,
 and write the firmware's model array and config.
 
-    python deploy.py policies/rock_policy.pt                 # into runs/deploy/ (the repository untouched)
+    python deploy.py policies/rock_policy.pt            # into runs/deploy/ (the repository untouched)
     python deploy.py policies/rock_policy.pt --ship          # into policies/ and firmware/
 
 The model is the actor alone, rebuilt in TensorFlow with the trained weights, with the clip to [-1,
@@ -31,7 +31,7 @@ ARENA_MARGIN = 1.25
 """The firmware's arena is the host measurement times this (host pointers are 8 bytes, the ESP32's
 4)."""
 MAX_ERROR = {"mean_abs_error": 0.01, "max_abs_error": 0.05, "input_step_max_error": 0.05}
-"""Bounds a model must meet on held-out observations before it is written (actions are in [-1, 1])."""
+"""Bounds a model must meet on held-out observations before it is written (actions in [-1, 1])."""
 
 
 def _tflm():
@@ -40,7 +40,8 @@ def _tflm():
     return runtime
 
 
-def rollout_observations(controller, episodes=4, seed=20_000, terrains=("rough", "flat")) -> np.ndarray:
+def rollout_observations(controller, episodes=4, seed=20_000,
+                         terrains=("rough", "flat")) -> np.ndarray:
     """Observations (N, 45) the controller meets in closed loop: what the int8 model will see on
     the robot."""
     rows = []
@@ -59,11 +60,10 @@ def rollout_observations(controller, episodes=4, seed=20_000, terrains=("rough",
 
 def equalize(weights, biases, calibration_obs, alpha=0.5):
     """Cross-layer equalisation for ReLU MLPs (after Nagel et al. 2019, "Data-free
-    quantization"): scale each
-    hidden neuron's incoming weights and bias by 1/s and its outgoing weights by s. relu(x / s) =
-    relu(x) / s for s > 0, so the function is unchanged; with s = (r / r_max)^alpha, where r is the
-    neuron's largest activation on calibration_obs, small-range neurons use more of the one int8
-    scale their layer shares."""
+    quantization"): scale each hidden neuron's incoming weights and bias by 1/s and its outgoing
+    weights by s. relu(x / s) = relu(x) / s for s > 0, so the function is unchanged; with
+    s = (r / r_max)^alpha, where r is the neuron's largest activation on calibration_obs,
+    small-range neurons use more of the one int8 scale their layer shares."""
     weights, biases = [w.copy() for w in weights], [b.copy() for b in biases]  # w: (in, out)
     x = calibration_obs
     for k in range(len(weights) - 1):
@@ -109,9 +109,9 @@ def _actor_of(policy) -> train.ActorCritic:
 
 
 def export_int8(policy, calibration_obs, path=None, per_channel=True, equalize_alpha=0.5) -> bytes:
-    """A full-integer model (int8 input, output and weights) calibrated on calibration_obs (N,
-    45); the hidden
-    layers are first equalised (equalize(), exact in float) unless equalize_alpha is 0."""
+    """A full-integer model (int8 input, output and weights) calibrated on calibration_obs
+    (N, 45); the hidden layers are first equalised (equalize(), exact in float) unless
+    equalize_alpha is 0."""
     model = _actor_of(policy)
     calibration_obs = check_observations(calibration_obs, "calibration_obs")
     import tensorflow as tf
@@ -136,12 +136,13 @@ def check_observations(obs, name="obs", minimum=10) -> np.ndarray:
     naming the first bad row."""
     obs = np.asarray(obs, dtype=np.float32)
     if obs.ndim != 2 or obs.shape[1] != rock.OBS_SIZE or len(obs) < minimum:
-        raise ValueError(f"{name} has shape {obs.shape}; it must be (N >= {minimum}, {rock.OBS_SIZE})")
+        raise ValueError(f"{name} has shape {obs.shape}; it must be (N >= {minimum}, "
+                         f"{rock.OBS_SIZE})")
     bad = np.flatnonzero(~np.all(np.isfinite(obs) & (np.abs(obs) <= 1.0), axis=1))
     if len(bad):
         raise ValueError(f"{name} row {bad[0]} has values outside [-1, 1] or not finite "
-                         f"(max |value| {np.nanmax(np.abs(obs[bad[0]])):.3g}); observations are scaled "
-                         "and clipped to [-1, 1]")
+                         f"(max |value| {np.nanmax(np.abs(obs[bad[0]])):.3g}); observations are "
+                         "scaled and clipped to [-1, 1]")
     return obs
 
 
@@ -149,9 +150,11 @@ def model_ops(model_bytes) -> list:
     """Names of the builtin ops the model uses (what the MicroMutableOpResolver must register)."""
     tflm = _tflm()
     schema = tflm.schema_fb
-    names = {value: name for name, value in vars(schema.BuiltinOperator).items() if not name.startswith("_")}
+    names = {value: name for name, value in vars(schema.BuiltinOperator).items()
+             if not name.startswith("_")}
     model = tflm.convert_bytearray_to_object(bytearray(model_bytes))
-    return sorted({names[tflm.get_builtin_code_from_operator_code(code)] for code in model.operatorCodes})
+    codes = [tflm.get_builtin_code_from_operator_code(code) for code in model.operatorCodes]
+    return sorted({names[code] for code in codes})
 
 
 def quantize(obs, scale, zero_point) -> np.ndarray:
@@ -167,11 +170,13 @@ class Int8Policy:
     controller."""
 
     def __init__(self, model, arena_size=None):
-        self.model_bytes = open(model, "rb").read() if isinstance(model, (str, os.PathLike)) else bytes(model)
+        is_path = isinstance(model, (str, os.PathLike))
+        self.model_bytes = open(model, "rb").read() if is_path else bytes(model)
         self.interpreter = _tflm().Interpreter.from_bytes(self.model_bytes, arena_size=arena_size)
         inp, out = self.interpreter.get_input_details(0), self.interpreter.get_output_details(0)
-        if tuple(inp["shape"]) != (1, rock.OBS_SIZE) or inp["dtype"] != np.int8 or out["dtype"] != np.int8:
-            raise ValueError(f"model input {tuple(inp['shape'])} {inp['dtype']}, output {out['dtype']}: "
+        shape = tuple(inp["shape"])
+        if shape != (1, rock.OBS_SIZE) or inp["dtype"] != np.int8 or out["dtype"] != np.int8:
+            raise ValueError(f"model input {shape} {inp['dtype']}, output {out['dtype']}: "
                              f"expected int8 (1, {rock.OBS_SIZE}) -> int8")
         self.input_scale = float(inp["quantization_parameters"]["scales"][0])
         self.input_zero_point = int(inp["quantization_parameters"]["zero_points"][0])
@@ -181,13 +186,16 @@ class Int8Policy:
     def __call__(self, obs) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float32)
         if obs.shape != (rock.OBS_SIZE,):
-            raise ValueError(f"observation of shape {obs.shape}; the model takes ({rock.OBS_SIZE},)")
+            raise ValueError(f"observation of shape {obs.shape}; the model takes "
+                             f"({rock.OBS_SIZE},)")
         if not np.all(np.isfinite(obs)):            # int8 would silently read NaN as 0
-            raise ValueError(f"observation has non-finite values at {np.flatnonzero(~np.isfinite(obs))}")
+            raise ValueError("observation has non-finite values at "
+                             f"{np.flatnonzero(~np.isfinite(obs))}")
         self.interpreter.set_input(quantize(obs, self.input_scale, self.input_zero_point)[None], 0)
         self.interpreter.invoke()
         q = int(self.interpreter.get_output(0)[0, 0])
-        return np.array([np.clip((q - self.output_zero_point) * self.output_scale, -1.0, 1.0)], dtype=np.float32)
+        action = (q - self.output_zero_point) * self.output_scale
+        return np.array([np.clip(action, -1.0, 1.0)], dtype=np.float32)
 
 
 def action_errors(policy, int8: Int8Policy, obs) -> dict:
@@ -195,24 +203,24 @@ def action_errors(policy, int8: Int8Policy, obs) -> dict:
     float_actions = np.array([policy(o)[0] for o in obs])
     int8_actions = np.array([int8(o)[0] for o in obs])
     error = np.abs(float_actions - int8_actions)
-    return {"mean_abs_error": float(error.mean()), "max_abs_error": float(error.max()), "samples": len(obs)}
+    return {"mean_abs_error": float(error.mean()), "max_abs_error": float(error.max()),
+            "samples": len(obs)}
 
 
 def input_step_error(policy, int8: Int8Policy, obs) -> float:
     """Largest change of the float policy's action when only its input is quantised to the
-    model's int8 input:
-    the part of the int8 error that no weight scheme can remove (a steep policy fails here, not in
-    the weights)."""
+    model's int8 input: the part of the int8 error that no weight scheme can remove (a steep policy
+    fails here, not in the weights)."""
     obs = np.asarray(obs, np.float32)
-    stepped = (quantize(obs, int8.input_scale, int8.input_zero_point).astype(np.float32) - int8.input_zero_point) \
-        * int8.input_scale
+    zero = int8.input_zero_point
+    stepped = (quantize(obs, int8.input_scale, zero).astype(np.float32) - zero) * int8.input_scale
     return float(max(abs(policy(a)[0] - policy(b)[0]) for a, b in zip(obs, stepped)))
 
 
 def arena_bytes(model_bytes) -> int:
     """The tensor arena (bytes) TFLM on this host used for the model: its
-    RecordingMicroAllocator's total, which
-    it prints on the C stderr (captured here through a temporary file)."""
+    RecordingMicroAllocator's total, which it prints on the C stderr (captured here through a
+    temporary file)."""
     interpreter = _tflm().Interpreter.from_bytes(model_bytes, arena_size=1 << 20)
     interpreter.set_input(np.zeros((1, rock.OBS_SIZE), np.int8), 0)
     interpreter.invoke()
@@ -235,7 +243,8 @@ def arena_bytes(model_bytes) -> int:
 
 def mac_count(model: train.ActorCritic) -> int:
     """Multiply-accumulates of one actor inference: sum of in x out over its layers."""
-    return sum(m.in_features * m.out_features for m in model.actor if isinstance(m, train.nn.Linear))
+    linears = [m for m in model.actor if isinstance(m, train.nn.Linear)]
+    return sum(m.in_features * m.out_features for m in linears)
 
 
 def host_inference_us(int8: Int8Policy, n=2000) -> float:
@@ -263,10 +272,12 @@ def parse_mac(text) -> list:
 def firmware_files(model_bytes, source="(bytes)", station_mac="FF:FF:FF:FF:FF:FF", arena=None,
                    key=None) -> dict:
     """The generated firmware files, path under firmware/ -> text: rock/model_data.cc (the model
-    as a
-    C array) and libraries/rock_core/src/rock_config.h (everything read from the model and rock.py)."""
+    as a C array) and libraries/rock_core/src/rock_config.h (everything read from the model and
+    rock.py)."""
     mac = parse_mac(station_mac)
-    key = secrets.token_bytes(16) if key is None else bytes(key)
+    # the repository's placeholder config gets a zero key, refused at boot like its MAC
+    if key is None:
+        key = bytes(16) if mac == [0xFF] * 6 else secrets.token_bytes(16)
     int8 = Int8Policy(model_bytes)
     arena = arena or arena_bytes(model_bytes)
     ops = model_ops(model_bytes)

@@ -49,7 +49,8 @@ class RecipeConfig:
 
     def __post_init__(self):
         shell.check_ranges(self, {
-            "warm_start_steps": (0, 1e9), "warm_start_noise": (0.0, 2.0), "imitation_coef": (0.0, 100.0),
+            "warm_start_steps": (0, 1e9), "warm_start_noise": (0.0, 2.0),
+            "imitation_coef": (0.0, 100.0),
             "imitation_end": (0.0, 1.0), "imitation_rough": (0.0, 1.0),
             "teacher_ramp_rad": (0.0, np.pi), "critic_warmup_iterations": (0, 1e6)})
 
@@ -71,7 +72,8 @@ def collect_demonstrations(envs, obs, steps, noise, rng, ramp_rad=0.0):
     all_obs, all_actions = [], []
     for _ in range(max(1, steps // len(obs))):
         labels = projection_actions(obs, ramp_rad)                                         # (N, 1)
-        executed = np.clip(labels + noise * rng.standard_normal(labels.shape), -1, 1).astype(np.float32)
+        noisy = labels + noise * rng.standard_normal(labels.shape)
+        executed = np.clip(noisy, -1, 1).astype(np.float32)
         (next_obs, *_), _ = envs.step(executed)
         all_obs.append(obs)
         all_actions.append(labels)

@@ -1,6 +1,6 @@
 """ROCK in PyBullet as a Gymnasium environment, and the paper's projection controller.
 
-    python -c "import rock; print(rock.evaluate_tracking(rock.ProjectionController(), 2, terrain='flat'))"
+    python -c "import rock; e = rock.RockEnv(); e.reset(seed=0); print(e.step([0.5])[4])"
 
 The robot: the shell of shell.py (body frame: z is the motor axis w, x is u, y is v) as the base,
 the pendulum as one link on a revolute joint about z through the origin, its centre of mass at
@@ -87,8 +87,9 @@ class RockParams:
 
     def __post_init__(self):
         shell.check_ranges(self, {
-            "shell_wall_mass_kg": (1e-3, 10.0), "core_mass_kg": (0.0, 10.0), "core_radius_m": (0.0, 1.0),
-            "pendulum_mass_kg": (1e-3, 10.0), "pendulum_offset_m": (0.0, 1.0),
+            "shell_wall_mass_kg": (1e-3, 10.0), "core_mass_kg": (0.0, 10.0),
+            "core_radius_m": (0.0, 1.0), "pendulum_mass_kg": (1e-3, 10.0),
+            "pendulum_offset_m": (0.0, 1.0),
             "pendulum_radius_m": (0.0, 1.0), "stall_torque_nm": (1e-4, 100.0),
             "no_load_speed_rad_s": (1.0, 1e4), "velocity_gain_v_per_rad_s": (0.0, 100.0),
             "voltage_limit_v": (0.1, 100.0), "lateral_friction": (0.0, 10.0),
@@ -99,8 +100,9 @@ class RockParams:
     def substeps(self) -> int:
         ratio = self.control_period_s / self.physics_dt_s
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ValueError(f"control_period_s={self.control_period_s} must be a whole number (>= 1) "
-                             f"of physics_dt_s={self.physics_dt_s}; the ratio is {ratio:.6g}")
+            raise ValueError(f"control_period_s={self.control_period_s} must be a whole number "
+                             f"(>= 1) of physics_dt_s={self.physics_dt_s}; the ratio is "
+                             f"{ratio:.6g}")
         return int(round(ratio))
 
 
@@ -223,17 +225,20 @@ class TaskConfig:
         if self.terrain not in ("flat", "rough"):
             raise ValueError(f"terrain={self.terrain!r} must be 'flat' or 'rough'")
         if self.command_mode not in ("direction", "waypoints"):
-            raise ValueError(f"command_mode={self.command_mode!r} must be 'direction' or 'waypoints'")
+            raise ValueError(f"command_mode={self.command_mode!r} must be 'direction' or "
+                             "'waypoints'")
         shell.check_ranges(self, {"episode_s": (0.012, 1e5), "coast_steps": (0, 1e9),
                                   "coast_period": (1, 1e9), "max_lean_deg": (0.0, 90.0),
-                                  "terrain_size_m": (1.5, 100.0), "waypoint_radius_m": (0.01, 10.0)})
+                                  "terrain_size_m": (1.5, 100.0),
+                                  "waypoint_radius_m": (0.01, 10.0)})
         if set(self.reward_weights) != set(REWARD_WEIGHTS):
             raise ValueError(f"reward_weights has {sorted(self.reward_weights)}; it needs exactly "
                              f"{sorted(REWARD_WEIGHTS)}")
         low, high = self.waypoint_distance_m
         if not 0.1 <= low <= high <= self.terrain_size_m - 1.0:
-            raise ValueError(f"waypoint_distance_m={self.waypoint_distance_m!r} must be (low, high) with "
-                             f"0.1 <= low <= high <= terrain_size_m - 1 = {self.terrain_size_m - 1.0}")
+            raise ValueError(f"waypoint_distance_m={self.waypoint_distance_m!r} must be "
+                             "(low, high) with 0.1 <= low <= high <= terrain_size_m - 1 = "
+                             f"{self.terrain_size_m - 1.0}")
 
 
 class State(NamedTuple):
@@ -269,16 +274,18 @@ class RockEnv(gymnasium.Env):
         self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, (OBS_SIZE,), np.float32)
         self.mesh = shell.make_shell(self.params.shape)
         prm = self.params
-        wall = shell.mass_properties(self.mesh, prm.shell_wall_mass_kg, thickness_m=prm.shape.wall_m)
+        wall = shell.mass_properties(self.mesh, prm.shell_wall_mass_kg, prm.shape.wall_m)
         core = 0.4 * prm.core_mass_kg * prm.core_radius_m ** 2
         self.shell_inertia = np.diag(wall["inertia_kg_m2"]) + core      # off-diagonals are < 1e-7
         self.pendulum_inertia = 0.4 * prm.pendulum_mass_kg * prm.pendulum_radius_m ** 2
         self.client = cid = p.connect(p.GUI if render_mode == "human" else p.DIRECT)
         self._closed = False
         p.setGravity(0, 0, -9.81, physicsClientId=cid)
-        p.setPhysicsEngineParameter(fixedTimeStep=prm.physics_dt_s, numSubSteps=1, physicsClientId=cid)
+        p.setPhysicsEngineParameter(fixedTimeStep=prm.physics_dt_s, numSubSteps=1,
+                                    physicsClientId=cid)
         n_around, n_rings = prm.collision_resolution
-        self.collision_mesh = shell.make_shell(replace(prm.shape, n_around=n_around, n_rings=n_rings))
+        coarse = replace(prm.shape, n_around=n_around, n_rings=n_rings)
+        self.collision_mesh = shell.make_shell(coarse)
         self.shell_shape = p.createCollisionShape(         # a vertex list becomes its convex hull
             p.GEOM_MESH, vertices=self.collision_mesh.vertices.tolist(), physicsClientId=cid)
         self.shell_visual = -1
@@ -302,18 +309,22 @@ class RockEnv(gymnasium.Env):
             self.ground_offset_m = 0.5 * (heights.min() + heights.max())
             if self.ground is None:
                 self.terrain_centre_m = self.ground_offset_m
-            # One height field, its heights replaced on every reset (a new one each time leaks memory).
+            # One height field, its heights replaced on every reset (a new one each time leaks).
             # PyBullet centres a field on the middle of its first height range, and a replaced one
             # keeps that centre: shifting the heights to it keeps the surface where `heights` says.
-            shifted = heights - self.ground_offset_m + self.terrain_centre_m
-            reuse = {} if self.terrain_shape is None else {"replaceHeightfieldIndex": self.terrain_shape}
+            first = self.terrain_shape is None
+            shifted = heights if first else heights - self.ground_offset_m + self.terrain_centre_m
+            reuse = {} if first else {"replaceHeightfieldIndex": self.terrain_shape}
             self.terrain_shape = p.createCollisionShape(
-                p.GEOM_HEIGHTFIELD, meshScale=[0.1, 0.1, 1.0], heightfieldData=shifted.reshape(-1).tolist(),
-                numHeightfieldRows=n, numHeightfieldColumns=n, physicsClientId=cid, **reuse)
+                p.GEOM_HEIGHTFIELD, meshScale=[0.1, 0.1, 1.0],
+                heightfieldData=shifted.reshape(-1).tolist(), numHeightfieldRows=n,
+                numHeightfieldColumns=n, physicsClientId=cid, **reuse)
             if self.ground is None:
-                self.ground = p.createMultiBody(0, self.terrain_shape, physicsClientId=cid)
-            p.resetBasePositionAndOrientation(self.ground, [0, 0, self.ground_offset_m], [0, 0, 0, 1],
-                                              physicsClientId=cid)
+                self.ground = p.createMultiBody(0, self.terrain_shape, physicsClientId=cid,
+                                                basePosition=[0, 0, self.ground_offset_m])
+            else:
+                p.resetBasePositionAndOrientation(self.ground, [0, 0, self.ground_offset_m],
+                                                  [0, 0, 0, 1], physicsClientId=cid)
             self.terrain_heights = heights
         p.changeDynamics(self.ground, -1, lateralFriction=1.0, physicsClientId=cid)
 
@@ -325,7 +336,7 @@ class RockEnv(gymnasium.Env):
         com_shift = np.zeros((2, 3))
         friction, self.gain = prm.lateral_friction, prm.velocity_gain_v_per_rad_s
         if self.task.randomize:
-            mass = mass + np.clip(rng.normal(0, 0.03, 2), -0.05, 0.05)
+            mass = np.maximum(mass + rng.normal(0, 0.030, 2), 0.5 * mass)
             com_shift = np.clip(rng.normal(0, 0.01, (2, 3)), -0.02, 0.02)
             friction, self.gain = rng.uniform(0.1, 1.0), rng.uniform(2.0, 4.0)
         pendulum_com = np.array([prm.pendulum_offset_m, 0, 0]) + com_shift[1]
@@ -337,8 +348,10 @@ class RockEnv(gymnasium.Env):
             linkInertialFramePositions=[pendulum_com.tolist()],
             linkInertialFrameOrientations=[[0, 0, 0, 1]], linkParentIndices=[0],
             linkJointTypes=[p.JOINT_REVOLUTE], linkJointAxis=[[0, 0, 1]], physicsClientId=cid)
-        p.changeDynamics(self.robot, -1, lateralFriction=friction, rollingFriction=prm.rolling_friction,
-                         spinningFriction=prm.spinning_friction, linearDamping=0.0, angularDamping=0.0,
+        p.changeDynamics(self.robot, -1, lateralFriction=friction,
+                         rollingFriction=prm.rolling_friction,
+                         spinningFriction=prm.spinning_friction, linearDamping=0.0,
+                         angularDamping=0.0,
                          localInertiaDiagonal=self.shell_inertia.tolist(), physicsClientId=cid)
         # PyBullet's joint-speed clamp (100 rad/s) stays: raised, the spinning pendulum blew the
         # simulation up above about 150 rad/s at every physics step tried (docs/DESIGN.md, jumping).
@@ -348,12 +361,13 @@ class RockEnv(gymnasium.Env):
         self.com_shift_m = com_shift[0]
 
     def _random_pose(self, rng, position_xy, yaw=None):
-        """Lying on its side (motor axis horizontal), rolled randomly, leaned 0..max_lean
-        about a
-        horizontal axis. yaw (rad) fixes the rolling direction: the motor axis is (-sin yaw, cos
-        yaw, 0)."""
-        side = shell.rotation([1, 0, 0], -np.pi / 2) @ shell.rotation([0, 0, 1], rng.uniform(0, 2 * np.pi))
-        heading = shell.rotation([0, 0, 1], rng.uniform(0, 2 * np.pi) if yaw is None else float(yaw))
+        """Lying on its side (motor axis horizontal), rolled randomly, leaned 0..max_lean about a
+        horizontal axis. yaw (rad) fixes the rolling direction: the motor axis is
+        (-sin yaw, cos yaw, 0)."""
+        roll = shell.rotation([0, 0, 1], rng.uniform(0, 2 * np.pi))
+        side = shell.rotation([1, 0, 0], -np.pi / 2) @ roll
+        yaw = rng.uniform(0, 2 * np.pi) if yaw is None else float(yaw)
+        heading = shell.rotation([0, 0, 1], yaw)
         lean_axis = heading @ np.array([1.0, 0, 0])
         lean = shell.rotation(lean_axis, np.radians(rng.uniform(0, self.task.max_lean_deg)))
         rotation = lean @ heading @ side
@@ -375,7 +389,8 @@ class RockEnv(gymnasium.Env):
         if self.ground is None or self.task.terrain == "rough":
             self._build_ground()
         self._build_robot(rng)
-        position, quat = self._random_pose(rng, options.get("position", (0.0, 0.0)), options.get("yaw"))
+        start_xy = options.get("position", (0.0, 0.0))
+        position, quat = self._random_pose(rng, start_xy, options.get("yaw"))
         p.resetBasePositionAndOrientation(self.robot, position, quat, physicsClientId=cid)
         p.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
         motor_angle = options.get("motor_angle", rng.uniform(-np.pi, np.pi))
@@ -407,13 +422,15 @@ class RockEnv(gymnasium.Env):
         terrain's edge."""
         limit = self.task.terrain_size_m / 2 - 0.5
         for _ in range(attempts):
-            angle, distance = rng.uniform(-np.pi, np.pi), rng.uniform(*self.task.waypoint_distance_m)
+            angle = rng.uniform(-np.pi, np.pi)
+            distance = rng.uniform(*self.task.waypoint_distance_m)
             target = position_xy + distance * np.array([np.cos(angle), np.sin(angle)])
             if np.all(np.abs(target) <= limit):
                 self.waypoint = target
                 self.command = _unit_command(target - position_xy)
                 return
-        raise ValueError(f"no waypoint {self.task.waypoint_distance_m} m from {position_xy.round(2)} "
+        raise ValueError(f"no waypoint {self.task.waypoint_distance_m} m from "
+                         f"{position_xy.round(2)} "
                          f"fits within +-{limit} m (terrain_size_m={self.task.terrain_size_m}) in "
                          f"{attempts} tries; use shorter waypoint_distance_m or a larger terrain")
 
@@ -445,8 +462,9 @@ class RockEnv(gymnasium.Env):
 
     def _info(self, terms):
         s = self._state
-        return {"reward_terms": terms, "command": self.command.copy(), "position": np.array(s.position),
-                "velocity": np.array(s.linear), "motor_angle": s.motor_angle, "gain": self.gain}
+        return {"reward_terms": terms, "command": self.command.copy(),
+                "position": np.array(s.position), "velocity": np.array(s.linear),
+                "motor_angle": s.motor_angle, "gain": self.gain}
 
     def step(self, action):
         if self._state is None:
@@ -458,7 +476,7 @@ class RockEnv(gymnasium.Env):
         if self.task.coast_steps and self.steps % self.task.coast_period < self.task.coast_steps:
             a = 0.0  # forced coasting, as the authors trained
         target = a * ACTION_SCALE_RAD_S
-        self._drive(lambda velocity: motor_torque(self.params, target, velocity, self.gain), self.substeps)
+        self._drive(lambda w: motor_torque(self.params, target, w, self.gain), self.substeps)
         self.steps += 1
         if self.next_command_step is not None and self.steps >= self.next_command_step:
             angle = self.np_random.uniform(-np.pi, np.pi)
@@ -495,7 +513,8 @@ class RockEnv(gymnasium.Env):
 
     def _terminated(self, state: State) -> str:
         """Why the episode must end now (the simulation blew up), or "" to go on."""
-        if not all(map(math.isfinite, (*state.position, *state.quat, *state.linear, *state.angular))):
+        values = (*state.position, *state.quat, *state.linear, *state.angular)
+        if not all(map(math.isfinite, values)):
             return "non-finite state"
         x, y, z = state.position
         if abs(z - self.ground_offset_m) > 2.0 or math.hypot(x, y) > 100.0:
@@ -521,8 +540,9 @@ class RockEnv(gymnasium.Env):
     def apply_volts(self, volts: float, steps: int = 1):
         """Open-loop voltage on the motor (no velocity loop) for steps control periods: the jump."""
         if not math.isfinite(volts):
-            raise ValueError(f"volts={volts!r} must be finite (clipped to +-{self.params.voltage_limit_v} V)")
-        self._drive(lambda velocity: volts_torque(self.params, volts, velocity), steps * self.substeps)
+            raise ValueError(f"volts={volts!r} must be finite (it is clipped to "
+                             f"+-{self.params.voltage_limit_v} V)")
+        self._drive(lambda w: volts_torque(self.params, volts, w), steps * self.substeps)
         self._state = self.state()
 
     def _keep_on_terrain(self, state: State):
@@ -534,7 +554,8 @@ class RockEnv(gymnasium.Env):
             lift = self.task.terrain_height_m[1] - self.task.terrain_height_m[0] + 0.002
             p.resetBasePositionAndOrientation(self.robot, [0, 0, z + lift], state.quat,
                                               physicsClientId=self.client)
-            p.resetBaseVelocity(self.robot, state.linear, state.angular, physicsClientId=self.client)
+            p.resetBaseVelocity(self.robot, state.linear, state.angular,
+                                physicsClientId=self.client)
 
     def render(self):
         if self._state is None:
@@ -607,7 +628,8 @@ def projection_error(obs) -> np.ndarray:
 class ProjectionController:
     """Paper eq. 1-2 tracked by a PD loop on the angle error, as a target motor velocity.
 
-    From the observation alone: e = wrap(theta - q), action = (kp e + kd de/dt) / 21 rad/s, clipped."""
+    From the observation alone: e = wrap(theta - q), action = (kp e + kd de/dt) / 21 rad/s,
+    clipped to [-1, 1]."""
 
     def __init__(self, kp_rad_s_per_rad: float = 20.0, kd_rad_s_per_rad_s: float = 0.0,
                  dt_s: float = 0.012):

@@ -27,7 +27,8 @@ import torch.nn as nn
 import rock
 import shell
 
-SHIPPED_POLICY = os.path.join(os.path.dirname(os.path.abspath(__file__)), "policies", "rock_policy.pt")
+HERE = os.path.dirname(os.path.abspath(__file__))
+SHIPPED_POLICY = os.path.join(HERE, "policies", "rock_policy.pt")
 ACTIVATIONS = {"relu": nn.ReLU, "elu": nn.ELU, "tanh": nn.Tanh}
 
 
@@ -100,7 +101,8 @@ class TrainConfig:
                               ("command_modes", ("direction", "waypoints"))):
             bad = [item for item in getattr(self, name).split(",") if item not in allowed]
             if bad:
-                raise ValueError(f"TrainConfig.{name} = {getattr(self, name)!r}: {bad} not in {allowed}")
+                raise ValueError(f"TrainConfig.{name} = {getattr(self, name)!r}: {bad} not in "
+                                 f"{allowed}")
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"TrainConfig.activation = {self.activation!r} is not one of "
                              f"{sorted(ACTIVATIONS)}")
@@ -301,8 +303,8 @@ def collect_rollout(model, envs, obs, steps):
     the next observations, returns of the episodes that finished)."""
     torch.set_num_threads(1)  # small batches: a second thread only spins against the workers
     n = len(obs)
-    buf = {k: np.zeros((steps, n), np.float32) for k in ("rewards", "values", "next_values",
-                                                          "terminated", "truncated", "log_prob", "along")}
+    names = ("rewards", "values", "next_values", "terminated", "truncated", "log_prob", "along")
+    buf = {k: np.zeros((steps, n), np.float32) for k in names}                      # (T, N) each
     buf["obs"] = np.zeros((steps, n, rock.OBS_SIZE), np.float32)
     buf["actions"] = np.zeros((steps, n, 1), np.float32)
     finished_returns = []
@@ -310,17 +312,19 @@ def collect_rollout(model, envs, obs, steps):
         for t in range(steps):
             mean, value = model(torch.as_tensor(obs))                                # (N, 1), (N,)
             action = mean + model.log_std.exp() * torch.randn_like(mean)              # (N, 1)
-            (next_obs, reward, terminated, truncated, final, along), finished = envs.step(action.numpy())
+            columns, finished = envs.step(action.numpy())
+            next_obs, reward, terminated, truncated, final, along = columns
             finished_returns += finished
             buf["obs"][t], buf["actions"][t], buf["values"][t] = obs, action.numpy(), value.numpy()
             buf["log_prob"][t] = gaussian_log_prob(action, mean, model.log_std).numpy()
-            buf["rewards"][t], buf["terminated"][t], buf["truncated"][t] = reward, terminated, truncated
-            buf["along"][t] = along
+            buf["rewards"][t], buf["along"][t] = reward, along
+            buf["terminated"][t], buf["truncated"][t] = terminated, truncated
             # Critical: bootstrap a cut-off episode from the value of the state it was cut off in.
             if truncated.any():
                 buf["next_values"][t] = model.critic(torch.as_tensor(final)).squeeze(-1).numpy()
             obs = next_obs
-        # V(s_{t+1}) is the next step's value, except where an episode ended (then the final state's).
+        # V(s_{t+1}) is the next step's value, except where an episode ended (then the final
+        # state's, above).
         ended = np.maximum(buf["terminated"], buf["truncated"]) > 0
         last = model.critic(torch.as_tensor(obs)).squeeze(-1).numpy()[None]
         following = np.concatenate([buf["values"][1:], last])
@@ -333,7 +337,8 @@ def update(model, optimizer, buf, config, extension, iteration, iterations, lr) 
     torch.set_num_threads(2)            # the workers wait now: both cores for the update
     T, N = buf["rewards"].shape
     advantages, returns = compute_gae(buf["rewards"], buf["values"], buf["next_values"],
-                                      buf["terminated"], buf["truncated"], config.gamma, config.gae_lambda)
+                                      buf["terminated"], buf["truncated"], config.gamma,
+                                      config.gae_lambda)
     flat = {"obs": buf["obs"], "actions": buf["actions"], "log_prob": buf["log_prob"],
             "values": buf["values"], "advantages": advantages, "returns": returns}
     # row t N + robot
@@ -368,15 +373,18 @@ def update(model, optimizer, buf, config, extension, iteration, iterations, lr) 
             nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)
             optimizer.step()
             for key, part in parts.items():
-                parts_sum[key] = parts_sum.get(key, 0.0) + part / (config.epochs * config.minibatches)
+                share = part / (config.epochs * config.minibatches)
+                parts_sum[key] = parts_sum.get(key, 0.0) + share
     return parts_sum, lr
 
 
 LOG_COLUMNS = ["iteration", "steps", "steps_per_s", "sim_steps_per_s", "mean_return",
-               "velocity_along_m_s", "policy_loss", "value_loss", "entropy", "lr", "std", "elapsed_s"]
-PROGRESS = ("columns: iteration/of | environment steps | steps/s overall (simulation alone) | mean "
-            "return of the last 50 finished episodes ('-' until one ends, after 10 s) | mean velocity "
-            "along the command in the rollout | action std | learning rate | time left")
+               "velocity_along_m_s", "policy_loss", "value_loss", "entropy", "lr", "std",
+               "elapsed_s"]
+PROGRESS = ("columns: iteration/of | environment steps | steps/s overall (rollout alone) | mean\n"
+            "return of the last 50 finished episodes ('-' until one ends: episodes last 10 s) |\n"
+            "mean velocity along the command in the rollout | action std | learning rate | time "
+            "left")
 
 
 def train(config: TrainConfig, extension: Extension | None = None) -> dict:
@@ -445,15 +453,15 @@ def train(config: TrainConfig, extension: Extension | None = None) -> dict:
             along, std = float(buf["along"].mean()), model.log_std.exp().item()
             print(f"it {iteration:4d}/{iterations} | steps {steps_done:9d} | {batch / dt:6.0f} "
                   f"steps/s (sim {batch / t_sim:6.0f}) | return {shown} | v.d {along:+.3f} m/s | "
-                  f"std {std:.2f} | lr {lr:.1e} | left {(iterations - iteration) * dt / 60:5.1f} min",
-                  flush=True)
+                  f"std {std:.2f} | lr {lr:.1e} | left {(iterations - iteration) * dt / 60:5.1f} "
+                  "min", flush=True)
             log.writerow([iteration, steps_done, round(batch / dt), round(batch / t_sim),
                           round(mean_return, 4), round(along, 4), round(parts["policy_loss"], 6),
                           round(parts["value_loss"], 6), round(parts["entropy"], 6), lr,
                           round(std, 4), round(elapsed_before + time.time() - start, 1)])
             if not all(map(math.isfinite, (*parts.values(), std))):
-                raise FloatingPointError(f"iteration {iteration}: the loss is not finite ({parts}); "
-                                         "lower learning_rate or entropy_coef")
+                raise FloatingPointError(f"iteration {iteration}: the loss is not finite "
+                                         f"({parts}); lower learning_rate or entropy_coef")
             if iteration % config.checkpoint_every == 0:
                 log_file.flush()
                 save()
@@ -479,8 +487,8 @@ def _numpy_rng_state(saved=None):
     back from them."""
     if saved is None:
         name, keys, position, has_gauss, gauss = np.random.get_state()
-        return {"name": name, "keys": torch.as_tensor(keys.astype(np.int64)), "position": int(position),
-                "has_gauss": int(has_gauss), "gauss": float(gauss)}
+        return {"name": name, "keys": torch.as_tensor(keys.astype(np.int64)),
+                "position": int(position), "has_gauss": int(has_gauss), "gauss": float(gauss)}
     return (saved["name"], saved["keys"].numpy().astype(np.uint32), saved["position"],
             saved["has_gauss"], saved["gauss"])
 
@@ -522,8 +530,9 @@ def load_checkpoint(path) -> dict:
     except FileNotFoundError:
         raise
     except Exception as error:                    # corrupt, truncated, empty, or a pickle with code
+        detail = str(error).splitlines()[0][:200] if str(error) else "no detail"
         raise ValueError(f"{path}: not a readable rock checkpoint ({type(error).__name__}: "
-                         f"{str(error).splitlines()[0][:200] if str(error) else 'no detail'})") from None
+                         f"{detail})") from None
     missing = [k for k in ("model", "hidden", "activation", "obs_spec", "obs_history")
                if not isinstance(state, dict) or k not in state]
     if missing:
@@ -531,21 +540,24 @@ def load_checkpoint(path) -> dict:
     spec = [tuple(item) for item in state["obs_spec"]]
     ours = [tuple(item) for item in rock.OBS_SPEC]
     if spec != ours or state["obs_history"] != rock.OBS_HISTORY:
-        diff = next((f"position {k}: {a} here, {b} in the file" for k, (a, b) in enumerate(zip(ours, spec))
-                     if a != b), f"{len(ours)} values here, {len(spec)} in the file")
+        diff = next((f"position {k}: {a} here, {b} in the file"
+                     for k, (a, b) in enumerate(zip(ours, spec)) if a != b),
+                    f"{len(ours)} values here, {len(spec)} in the file")
         raise ValueError(f"{path}: its observation definition differs from rock.OBS_SPEC ({diff}; "
-                         f"history {state['obs_history']} vs {rock.OBS_HISTORY}); retrain for this one")
+                         f"history {state['obs_history']} vs {rock.OBS_HISTORY}); retrain for it")
     return state
 
 
 def _check_resume(state, config, extension):
     if "optimizer" not in state:
-        raise ValueError(f"{config.resume}: a shipped policy, not a training checkpoint (no optimiser)")
+        raise ValueError(f"{config.resume}: a shipped policy, not a training checkpoint (no "
+                         "optimiser state)")
     saved = {**state["config"], "resume": config.resume, "total_steps": config.total_steps}
     differ = {k: (saved[k], v) for k, v in asdict(config).items() if saved.get(k) != v}
     if differ or state.get("extension", {}) != extension.settings():
-        raise ValueError(f"{config.resume} was trained with other settings (saved, given): {differ}; "
-                         "resume with resume_config(path) or python train.py --resume PATH")
+        raise ValueError(f"{config.resume} was trained with other settings (saved, given): "
+                         f"{differ}; resume with resume_config(path) or python train.py "
+                         "--resume PATH")
 
 
 def resume_config(path, total_steps=None) -> TrainConfig:
@@ -564,7 +576,8 @@ class PolicyController:
     def __call__(self, obs):
         obs = np.asarray(obs, dtype=np.float32)
         if obs.shape != (rock.OBS_SIZE,):
-            raise ValueError(f"observation of shape {obs.shape}; the policy takes ({rock.OBS_SIZE},)")
+            raise ValueError(f"observation of shape {obs.shape}; the policy takes "
+                             f"({rock.OBS_SIZE},)")
         threads = torch.get_num_threads()
         # one observation: a second thread only spins (48 ms on a busy machine)
         torch.set_num_threads(1)
@@ -610,10 +623,11 @@ def add_config_flags(parser, cls):
     """One --flag per dataclass field, with its docstring and default as help."""
     docs = field_docs(cls)
     for f in fields(cls):
-        flag, text = "--" + f.name.replace("_", "-"), f"{docs.get(f.name, '')} (default: {f.default})"
+        flag = "--" + f.name.replace("_", "-")
+        text = f"{docs.get(f.name, '')} (default: {f.default})"
         if f.type in (bool, "bool"):
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS,
-                                help=text)
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction,
+                                default=argparse.SUPPRESS, help=text)
         else:
             parser.add_argument(flag, type=type(f.default), default=argparse.SUPPRESS, help=text)
 
@@ -626,8 +640,8 @@ def config_from_args(args: dict) -> TrainConfig:
     config = resume_config(args["resume"], args.get("total_steps"))
     clash = {k: (v, getattr(config, k)) for k, v in args.items() if getattr(config, k) != v}
     if clash:
-        raise SystemExit(f"--resume {args['resume']}: the checkpoint was trained with other settings "
-                         f"(given, saved): {clash}; leave those flags out")
+        raise SystemExit(f"--resume {args['resume']}: the checkpoint was trained with other "
+                         f"settings (given, saved): {clash}; leave those flags out")
     return config
 
 

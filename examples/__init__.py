@@ -31,10 +31,14 @@ def cli(doc, seed=True, outputs=True) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=doc,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     if seed:
-        parser.add_argument("--seed", type=int, default=0, help="seed of the robot's start (default 0)")
+        parser.add_argument(
+            "--seed", type=int, default=0, help="seed of the robot's start (default 0)"
+        )
     if outputs:
         parser.add_argument("--out-dir", default=None, help="where figures go (default runs/NAME)")
-        parser.add_argument("--docs", action="store_true", help="write the figure into docs/ (the README's)")
+        parser.add_argument(
+            "--docs", action="store_true", help="write the figure into docs/ (the README's)"
+        )
     return parser
 
 

@@ -2,8 +2,8 @@
 
     python examples/benchmark.py       # single-robot speed, then the two ways to use both cores
 
-The bound: the same robot, terrain and sub-steps, with only stepSimulation called (no motor model, no
-observation, no reward). Their ratio is what our Python costs on top of the physics.
+The bound: the same robot, terrain and sub-steps, with only stepSimulation called (no motor model,
+no observation, no reward). Their ratio is what our Python costs on top of the physics.
 """
 import multiprocessing
 import time
@@ -33,22 +33,33 @@ def run(steps=3000, terrains=("flat", "rough")) -> dict:
                 p.stepSimulation(physicsClientId=env.client)
         physics_rate = steps / (time.perf_counter() - start)
         env.close()
-        results[terrain] = {"env_steps_per_s": round(env_rate), "physics_bound_steps_per_s": round(physics_rate),
-                            "ratio": round(env_rate / physics_rate, 3), "substeps": env.substeps}
-        print(f"{terrain:>5}: RockEnv.step {env_rate:7.0f} steps/s, stepSimulation alone {physics_rate:7.0f} "
-              f"steps/s ({env.substeps} sub-steps each), ratio {env_rate / physics_rate:.2f}")
+        results[terrain] = {
+            "env_steps_per_s": round(env_rate),
+            "physics_bound_steps_per_s": round(physics_rate),
+            "ratio": round(env_rate / physics_rate, 3),
+            "substeps": env.substeps,
+        }
+        print(
+            f"{terrain:>5}: RockEnv.step {env_rate:7.0f} steps/s, stepSimulation alone "
+            f"{physics_rate:7.0f} "
+            f"steps/s ({env.substeps} sub-steps each), ratio {env_rate / physics_rate:.2f}"
+        )
     return results
 
 
 
 def vector_run(num_envs=16, steps=200, terrain="rough,flat") -> dict:
-    """Simulation throughput of the two ways to use both cores: gymnasium's AsyncVectorEnv (one process per
-    robot) against train.VecRock (two processes, each stepping its half of the robots)."""
+    """Simulation throughput of the two ways to use both cores: gymnasium's AsyncVectorEnv (one
+    process per robot) against train.VecRock (two processes, each stepping its half of the
+    robots)."""
     import gymnasium
     import train
     terrains = terrain.split(",")
     actions = np.zeros((num_envs, 1), np.float32)
-    make = [lambda i=i: rock.RockEnv(terrain=terrains[i % len(terrains)], randomize=True) for i in range(num_envs)]
+    make = [
+        lambda i=i: rock.RockEnv(terrain=terrains[i % len(terrains)], randomize=True)
+        for i in range(num_envs)
+    ]
     vector = gymnasium.vector.AsyncVectorEnv(make, context="spawn")
     vector.reset(seed=0)
     start = time.perf_counter()
@@ -63,7 +74,10 @@ def vector_run(num_envs=16, steps=200, terrain="rough,flat") -> dict:
         envs.step(actions)
     ours = num_envs * steps / (time.perf_counter() - start)
     envs.close()
-    print(f"{num_envs} robots ({terrain}): AsyncVectorEnv {async_rate:.0f} steps/s, VecRock (2 processes) {ours:.0f} steps/s")
+    print(
+        f"{num_envs} robots ({terrain}): AsyncVectorEnv {async_rate:.0f} steps/s, "
+        f"VecRock (2 processes) {ours:.0f} steps/s"
+    )
     return {"async_vector_env_steps_per_s": round(async_rate), "vec_rock_steps_per_s": round(ours)}
 
 
@@ -81,8 +95,10 @@ def busy_policy_calls(calls=500, busy=2) -> dict:
     result = {}
     for label, load in (("idle", 0), (f"{busy} busy processes", busy)):
         stop = multiprocessing.get_context("spawn").Event()
-        workers = [multiprocessing.get_context("spawn").Process(target=_spin, args=(stop,), daemon=True)
-                   for _ in range(load)]
+        workers = [
+            multiprocessing.get_context("spawn").Process(target=_spin, args=(stop,), daemon=True)
+            for _ in range(load)
+        ]
         for w in workers:
             w.start()
         time.sleep(1.0 if load else 0.0)

@@ -2,8 +2,9 @@
 up, its centripetal pull lifts the shell off the ground. Same motor model as rolling, from rest.
 
     python examples/jump.py              # the default manoeuvre: its figures and runs/jump/jump.png
-    python examples/jump.py --sweep      # spin-up times x start angles: what height the motor allows
+    python examples/jump.py --sweep      # spin-up times x start angles: the height allowed
 """
+
 import math
 
 import numpy as np
@@ -29,10 +30,18 @@ def clearance_m(env: rock.RockEnv) -> float:
     return position[2] - offset[2] + lowest - env.ground_offset_m
 
 
-def run(plot=True, volts=MANEUVER.volts, spin_s=MANEUVER.spin_s, start_angle=MANEUVER.start_angle_rad,
-        seed=0, after_s=1.0, out_dir=None) -> dict:
+def run(
+    plot=True,
+    volts=MANEUVER.volts,
+    spin_s=MANEUVER.spin_s,
+    start_angle=MANEUVER.start_angle_rad,
+    seed=0,
+    after_s=1.0,
+    out_dir=None,
+) -> dict:
     """One jump from rest. Airborne means no contact point at all between shell and ground.
-    Returns the figures, the time series (t_s, clearance_m, pendulum_rad_s, airborne) and the plot."""
+    Returns the figures, the time series (t_s, clearance_m, pendulum_rad_s, airborne) and the plot.
+    """
     env = rock.RockEnv(coast_steps=0, command_period_s=None, max_lean_deg=0.0)
     try:
         env.reset(seed=seed, options={"yaw": 0.0, "motor_angle": start_angle})
@@ -62,7 +71,12 @@ def run(plot=True, volts=MANEUVER.volts, spin_s=MANEUVER.spin_s, start_angle=MAN
               "max_pendulum_speed_rad_s": round(float(np.abs(speed).max()), 1),
               "lift_off_speed_estimate_rad_s": round(lift_off, 1)}
     print(result)
-    result["series"] = {"t_s": t, "clearance_m": clearance, "pendulum_rad_s": speed, "airborne": airborne}
+    result["series"] = {
+        "t_s": t,
+        "clearance_m": clearance,
+        "pendulum_rad_s": speed,
+        "airborne": airborne,
+    }
     if plot:
         import matplotlib.pyplot as plt
         fig, ax = plt.subplots(figsize=(7, 3.5))

@@ -29,7 +29,8 @@ def printable_halves(params: shell.ShellParams = shell.ShellParams()) -> list:
         vertices_out, off_out = shell.stack_rings(outer)
         vertices_in, off_in = shell.stack_rings(inner)
         faces_out = shell.stitch_rings(outer, off_out, n)
-        faces_in = shell.stitch_rings(inner, off_in + len(vertices_out), n)[:, ::-1]  # inner skin faces inward
+        # inner skin faces inward
+        faces_in = shell.stitch_rings(inner, off_in + len(vertices_out), n)[:, ::-1]
         seam_out = off_out[-1] if phis[0] == 0 else off_out[0]
         seam_in = (off_in[-1] if phis[0] == 0 else off_in[0]) + len(vertices_out)
         j = np.arange(n)
@@ -76,7 +77,9 @@ def read_stl(path) -> np.ndarray:
                          "and a 4-byte triangle count at least)")
     count = struct.unpack("<I", data[80:84])[0]
     if len(data) != 84 + 50 * count:
-        raise ValueError(f"{path}: header says {count} triangles but the file has {len(data)} bytes")
+        raise ValueError(
+            f"{path}: header says {count} triangles but the file has {len(data)} bytes"
+        )
     return np.frombuffer(data[84:], dtype=STL_RECORD)["v"].astype(float)
 
 
@@ -95,9 +98,13 @@ def run(params: shell.ShellParams = shell.ShellParams(), out_dir=None) -> dict:
 
 if __name__ == "__main__":
     parser = examples.cli(__doc__, seed=False, outputs=False)
-    parser.add_argument("--out-dir", default=None, help="where the STL files go (default runs/print_shell)")
+    parser.add_argument(
+        "--out-dir", default=None, help="where the STL files go (default runs/print_shell)"
+    )
     for f in dataclasses.fields(shell.ShellParams):
-        parser.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
+        parser.add_argument(
+            "--" + f.name.replace("_", "-"), type=type(f.default), default=f.default
+        )
     args = vars(parser.parse_args())
     out_dir = args.pop("out_dir")
     run(shell.ShellParams(**args), out_dir)

@@ -19,7 +19,9 @@ def run(plot=True, seconds=4.0, directions=8, terrain="flat", seed=0, out_dir=No
         for k in range(directions):
             angle = 2 * math.pi * k / directions
             command = np.array([math.cos(angle), math.sin(angle)])
-            obs, info = env.reset(seed=seed + k, options={"command": command, "yaw": 0.0, "motor_angle": 0.0})
+            obs, info = env.reset(
+                seed=seed + k, options={"command": command, "yaw": 0.0, "motor_angle": 0.0}
+            )
             controller = rock.ProjectionController()
             path = [info["position"][:2]]
             for _ in range(int(seconds / env.params.control_period_s)):
@@ -29,9 +31,17 @@ def run(plot=True, seconds=4.0, directions=8, terrain="flat", seed=0, out_dir=No
                     break
             path = np.array(path)
             moved = path[-1] - path[0]
-            error = math.degrees(abs(math.atan2(moved[0] * command[1] - moved[1] * command[0], moved @ command)))
-            results.append({"command_deg": round(math.degrees(angle)), "distance_m": round(float(np.linalg.norm(moved)), 3),
-                            "along_m": round(float(moved @ command), 3), "direction_error_deg": round(error, 1)})
+            error = math.degrees(
+                abs(math.atan2(moved[0] * command[1] - moved[1] * command[0], moved @ command))
+            )
+            results.append(
+                {
+                    "command_deg": round(math.degrees(angle)),
+                    "distance_m": round(float(np.linalg.norm(moved)), 3),
+                    "along_m": round(float(moved @ command), 3),
+                    "direction_error_deg": round(error, 1),
+                }
+            )
             print(results[-1])
             paths.append(path)
     finally:
@@ -48,7 +58,9 @@ def run(plot=True, seconds=4.0, directions=8, terrain="flat", seed=0, out_dir=No
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-        ax.set_title(f"projection controller, {seconds:.0f} s toward each command (arrows), from rest")
+        ax.set_title(
+            f"projection controller, {seconds:.0f} s toward each command (arrows), from rest"
+        )
         ax.legend(fontsize=7)
         out["figure"] = fig
         out["plot"] = examples.save(fig, out_dir, "projection_demo", "projection_demo.png")

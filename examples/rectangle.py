@@ -3,17 +3,19 @@
     python examples/rectangle.py                          # projection controller, flat ground
     python examples/rectangle.py policy --terrain rough   # the shipped policy, rough terrain
 
-The operator model does what the person with the joystick did: it commands the direction from the robot toward
-the next corner, and moves on to the corner after it once the robot is within 0.2 m.
+The operator model does what the person with the joystick did: it commands the direction from the
+robot toward the next corner, and moves on to the corner after it once the robot is within 0.2 m.
 """
 import numpy as np
 
 import examples
 import rock
 
-CORNERS = np.array([[-1.5, -1.0], [1.5, -1.0], [1.5, 1.0], [-1.5, 1.0]])   # 3 m x 2 m, centred on the terrain
+# 3 m x 2 m, centred on the terrain
+CORNERS = np.array([[-1.5, -1.0], [1.5, -1.0], [1.5, 1.0], [-1.5, 1.0]])
 SWITCH_RADIUS_M = 0.2
-CORNER_ZONE_M = 0.5          # path points this close to a corner count as turning, the rest as the straights
+# path points this close to a corner count as turning, the rest as the straights
+CORNER_ZONE_M = 0.5
 
 
 def cross_track_m(points, corners=CORNERS) -> np.ndarray:
@@ -26,7 +28,8 @@ def cross_track_m(points, corners=CORNERS) -> np.ndarray:
 
 
 def on_straights(points, corners=CORNERS, zone_m=CORNER_ZONE_M) -> np.ndarray:
-    """True for each point (N, 2) farther than zone_m from every corner: where the robot should run along an edge."""
+    """True for each point (N, 2) farther than zone_m from every corner: where the robot should
+    run along an edge."""
     return np.min(np.linalg.norm(points[:, None, :] - corners[None], axis=2), axis=1) > zone_m
 
 
@@ -41,7 +44,10 @@ def make_controller(controller):
     if controller == "int8":
         import deploy
         return deploy.Int8Policy(deploy.SHIPPED_MODEL)
-    raise ValueError(f"controller={controller!r} must be 'projection', 'policy', 'int8' or a callable obs -> action")
+    raise ValueError(
+        f"controller={controller!r} must be 'projection', 'policy', 'int8' or a callable "
+        "obs -> action"
+    )
 
 
 def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s=300.0,
@@ -50,9 +56,13 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
     figure and its file."""
     name = controller if isinstance(controller, str) else type(controller).__name__
     controller = make_controller(controller)
-    env = rock.RockEnv(terrain=terrain, randomize=randomize, coast_steps=0, command_period_s=None, max_lean_deg=0.0)
+    env = rock.RockEnv(
+        terrain=terrain, randomize=randomize, coast_steps=0, command_period_s=None, max_lean_deg=0.0
+    )
     try:
-        obs, info = env.reset(seed=seed, options={"position": CORNERS[0], "yaw": 0.0, "command": (1.0, 0.0)})
+        obs, info = env.reset(
+            seed=seed, options={"position": CORNERS[0], "yaw": 0.0, "command": (1.0, 0.0)}
+        )
         if hasattr(controller, "reset"):
             controller.reset()
         target, path, completed = 1, [info["position"][:2]], False
@@ -76,28 +86,42 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
     errors = cross_track_m(path)
     straight = errors[on_straights(path)]
     perimeter = 2 * (3.0 + 2.0)
-    result = {"controller": name, "terrain": terrain, "completed": completed, "time_s": round(time_s, 2),
-              "mean_speed_m_s": round(perimeter / time_s, 4) if completed else 0.0,
-              "path_length_m": round(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), 3),
-              "corners_reached": target - 1 + completed,
-              "cross_track_rms_m": round(float(np.sqrt(np.mean(errors ** 2))), 4),
-              "cross_track_max_m": round(float(errors.max()), 4),
-              "cross_track_rms_straights_m":                  # nan if the path never left the corners
-                  round(float(np.sqrt(np.mean(straight ** 2))), 4) if len(straight) else float("nan")}
+    result = {
+        "controller": name,
+        "terrain": terrain,
+        "completed": completed,
+        "time_s": round(time_s, 2),
+        "mean_speed_m_s": round(perimeter / time_s, 4) if completed else 0.0,
+        "path_length_m": round(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), 3),
+        "corners_reached": target - 1 + completed,
+        "cross_track_rms_m": round(float(np.sqrt(np.mean(errors**2))), 4),
+        "cross_track_max_m": round(float(errors.max()), 4),
+        "cross_track_rms_straights_m": (  # nan if the path never left the corners
+            round(float(np.sqrt(np.mean(straight**2))), 4) if len(straight) else float("nan")
+        ),
+    }
     print(result)
     result["path"], result["cross_track_m"] = path, errors
     if plot:
         import matplotlib.pyplot as plt
         fig, ax = plt.subplots(figsize=(6, 4.5))
         closed = np.vstack([CORNERS, CORNERS[:1]])
-        ax.plot(closed[:, 0], closed[:, 1], color="tab:blue", lw=6, alpha=0.4, label="target (tape)")
+        ax.plot(
+            closed[:, 0], closed[:, 1], color="tab:blue", lw=6, alpha=0.4, label="target (tape)"
+        )
         ax.plot(path[:, 0], path[:, 1], color="goldenrod", lw=1.5, label="robot path")
         ax.plot(*path[0], "ko", label="start")
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-        status = f"{result['time_s']:.1f} s, {result['mean_speed_m_s']:.2f} m/s" if completed else "not completed"
-        ax.set_title(f"{name}, {terrain}: {status}, cross-track RMS {result['cross_track_rms_m']:.2f} m")
+        status = (
+            f"{result['time_s']:.1f} s, {result['mean_speed_m_s']:.2f} m/s"
+            if completed
+            else "not completed"
+        )
+        ax.set_title(
+            f"{name}, {terrain}: {status}, cross-track RMS {result['cross_track_rms_m']:.2f} m"
+        )
         ax.legend(loc="upper right", fontsize=8)
         result["figure"] = fig
         result["plot"] = examples.save(fig, out_dir, "rectangle", f"rectangle_{name}_{terrain}.png")
@@ -106,8 +130,15 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
 
 if __name__ == "__main__":
     parser = examples.cli(__doc__)
-    parser.add_argument("controller", nargs="?", default="projection", choices=["projection", "policy", "int8"])
+    parser.add_argument(
+        "controller", nargs="?", default="projection", choices=["projection", "policy", "int8"]
+    )
     parser.add_argument("--terrain", default="flat", choices=["flat", "rough"])
     args = parser.parse_args()
     examples.script_backend()
-    run(args.controller, args.terrain, seed=args.seed, out_dir=examples.DOCS if args.docs else args.out_dir)
+    run(
+        args.controller,
+        args.terrain,
+        seed=args.seed,
+        out_dir=examples.DOCS if args.docs else args.out_dir,
+    )

@@ -1,7 +1,9 @@
-"""A sphere, the default ROCK shell and an exaggerated one, side by side, with their rolling profiles.
+"""A sphere, the default ROCK shell and an exaggerated one, side by side, with their rolling
+profiles.
 
-    python examples/shell_gallery.py          # writes runs/shell_gallery/shell_gallery.png, prints figures
+    python examples/shell_gallery.py      # prints the figures, writes runs/shell_gallery/*.png
 """
+
 import numpy as np
 
 import examples
@@ -34,8 +36,11 @@ def hull_departure(mesh: shell.Mesh, n_directions: int = 4000) -> np.ndarray:
     return np.maximum(gaps, 0.0)
 
 
-def plot_shell(mesh: shell.Mesh, profile: dict | None = None, title: str = "", fig=None, column=(1, 1)):
-    """A 3-D view of the mesh and, below it, its rolling profile (tilt and centroid height over one turn).
+def plot_shell(
+    mesh: shell.Mesh, profile: dict | None = None, title: str = "", fig=None, column=(1, 1)
+):
+    """A 3-D view of the mesh and, below it, its rolling profile (tilt and centroid height over
+    one turn).
     column=(k, n) puts this shell in column k of n, so a gallery shares one figure."""
     import matplotlib.pyplot as plt
     k, n = column
@@ -53,7 +58,11 @@ def plot_shell(mesh: shell.Mesh, profile: dict | None = None, title: str = "", f
     if profile is not None:
         ax2 = fig.add_subplot(2, n, n + k)
         ax2.plot(profile["roll_deg"], profile["tilt_deg"], label="motor-axis tilt (deg)")
-        ax2.plot(profile["roll_deg"], profile["centroid_height_m"] * 1000 - 60, label="centroid height - 60 (mm)")
+        ax2.plot(
+            profile["roll_deg"],
+            profile["centroid_height_m"] * 1000 - 60,
+            label="centroid height - 60 (mm)",
+        )
         ax2.axhline(0, color="k", lw=0.5)
         ax2.set_xlabel("roll about the motor axis (deg)")
         ax2.legend(loc="lower left", fontsize=8)
@@ -71,7 +80,9 @@ def run(plot=True, out_dir=None, resolution=None) -> dict:
         fig = plt.figure(figsize=(13, 8))
     for k, (name, params) in enumerate(SHELLS.items()):
         if resolution:
-            params = shell.ShellParams(**{**params.__dict__, "n_around": resolution[0], "n_rings": resolution[1]})
+            params = shell.ShellParams(
+                **{**params.__dict__, "n_around": resolution[0], "n_rings": resolution[1]}
+            )
         mesh = shell.make_shell(params)
         profile = shell.rolling_profile(mesh, n=90)
         props = shell.mass_properties(mesh, mass_kg=0.172, thickness_m=params.wall_m)
@@ -82,16 +93,25 @@ def run(plot=True, out_dir=None, resolution=None) -> dict:
             "hull_departure_max_mm": float(hull_departure(mesh).max() * 1000),
             "wall_inertia_diag_kg_m2": np.diag(props["inertia_kg_m2"]).round(7).tolist(),
         }
-        print(f"{name:>15}: tilt {results[name]['tilt_min_deg']:+6.1f} .. {results[name]['tilt_max_deg']:+6.1f} deg, "
-              f"centroid height span {results[name]['centroid_height_span_mm']:.2f} mm, "
-              f"hull departs by up to {results[name]['hull_departure_max_mm']:.2f} mm")
+        print(
+            f"{name:>15}: tilt {results[name]['tilt_min_deg']:+6.1f} .. "
+            f"{results[name]['tilt_max_deg']:+6.1f} deg, "
+            f"centroid height span {results[name]['centroid_height_span_mm']:.2f} mm, "
+            f"hull departs by up to {results[name]['hull_departure_max_mm']:.2f} mm"
+        )
         if name == "sphere":
             solid = shell.mass_properties(mesh, mass_kg=1.0)
             radius = params.radius_m
-            results[name]["volume_error"] = float(solid["volume_m3"] / (4 / 3 * np.pi * radius ** 3) - 1)
-            results[name]["inertia_error"] = float(solid["inertia_kg_m2"][0, 0] / (0.4 * radius ** 2) - 1)
-            print(f"{name:>15}: mesh volume error {results[name]['volume_error']:+.2%}, "
-                  f"inertia error {results[name]['inertia_error']:+.2%} against the analytic sphere")
+            results[name]["volume_error"] = float(
+                solid["volume_m3"] / (4 / 3 * np.pi * radius**3) - 1
+            )
+            results[name]["inertia_error"] = float(
+                solid["inertia_kg_m2"][0, 0] / (0.4 * radius**2) - 1
+            )
+            print(
+                f"{name:>15}: mesh volume error {results[name]['volume_error']:+.2%}, "
+                f"inertia error {results[name]['inertia_error']:+.2%} against the analytic sphere"
+            )
         if plot:
             plot_shell(mesh, profile, title=name, fig=fig, column=(k + 1, len(SHELLS)))
     if plot:

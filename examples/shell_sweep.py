@@ -1,13 +1,14 @@
-"""Does an uneven shell steer better? Steering authority of the projection controller from a sphere to an
-exaggerated shell (the paper: a spherical shell "leaves few affordances for steering").
+"""Does an uneven shell steer better? Steering authority of the projection controller from a sphere
+to an exaggerated shell (the paper: a spherical shell "leaves few affordances for steering").
 
-    python examples/shell_sweep.py            # prints the table, writes runs/shell_sweep/shell_sweep.png
+    python examples/shell_sweep.py       # prints the table, writes runs/shell_sweep/shell_sweep.png
 
-For each shell: the time to turn 90 degrees while rolling (roll along +x for 2 s, then command +y; the turn is
-done when the velocity has stayed within 30 degrees of +y for 0.5 s, counted from the start of that stretch; 10 s
-means it never turned), over seeds 0-4, and the
-tracking score on flat ground (compare.evaluate_tracking, 4 episodes).
+For each shell: the time to turn 90 degrees while rolling (roll along +x for 2 s, then command +y;
+the turn is done when the velocity has stayed within 30 degrees of +y for 0.5 s, counted from the
+start of that stretch; 10 s means it never turned), over seeds 0-4, and the tracking score on flat
+ground (compare.evaluate_tracking, 4 episodes).
 """
+
 import math
 from dataclasses import replace
 
@@ -19,7 +20,9 @@ import shell
 from examples import compare
 
 SHELLS = [("sphere", replace(shell.ShellParams(), half_length_m=0.0675, bulge=0.0, dent=0.0))] + [
-    (f"{a:.0%}", replace(shell.ShellParams(), bulge=a, dent=a)) for a in (0.0, 0.05, 0.1, 0.15, 0.2, 0.3)]
+    (f"{a:.0%}", replace(shell.ShellParams(), bulge=a, dent=a))
+    for a in (0.0, 0.05, 0.1, 0.15, 0.2, 0.3)
+]
 
 
 def turn_time_s(params: rock.RockParams, seed: int, limit_s=10.0) -> tuple:
@@ -53,28 +56,57 @@ def run(plot=True, seeds=range(5), episodes=4, out_dir=None) -> list:
         params = rock.RockParams(shape=shape)
         turns = [turn_time_s(params, seed) for seed in seeds]
         times = np.array([t for t, _ in turns])
-        score = compare.evaluate_tracking(rock.ProjectionController(), episodes=episodes, seed=0, terrain="flat",
-                                       randomize=False, params=params)
-        rows.append({"shell": name, "bulge_dent": shape.bulge, "median_turn_s": float(np.median(times)),
-                     "turned": f"{int((times < 10.0).sum())}/{len(times)}",
-                     "speed_before_m_s": round(float(np.mean([s for _, s in turns])), 3),
-                     "velocity_along_m_s": round(score["velocity_along_m_s"], 3),
-                     "heading_error_deg": round(score["heading_error_deg"], 1)})
+        score = compare.evaluate_tracking(
+            rock.ProjectionController(),
+            episodes=episodes,
+            seed=0,
+            terrain="flat",
+            randomize=False,
+            params=params,
+        )
+        rows.append(
+            {
+                "shell": name,
+                "bulge_dent": shape.bulge,
+                "median_turn_s": float(np.median(times)),
+                "turned": f"{int((times < 10.0).sum())}/{len(times)}",
+                "speed_before_m_s": round(float(np.mean([s for _, s in turns])), 3),
+                "velocity_along_m_s": round(score["velocity_along_m_s"], 3),
+                "heading_error_deg": round(score["heading_error_deg"], 1),
+            }
+        )
         print(rows[-1])
     if plot:
         import matplotlib.pyplot as plt
         fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.5))
         labels = [r["shell"] for r in rows]
-        ax1.bar(labels, [r["median_turn_s"] for r in rows], color=["grey"] + ["tab:orange"] * (len(rows) - 1))
+        ax1.bar(
+            labels,
+            [r["median_turn_s"] for r in rows],
+            color=["grey"] + ["tab:orange"] * (len(rows) - 1),
+        )
         ax1.set_ylabel("median time to turn 90 deg (s), 10 = never")
         ax1.set_xlabel("bulge = dent amplitude (sphere: the control)")
-        ax2.plot(labels, [r["velocity_along_m_s"] for r in rows], "o-", label="velocity along command (m/s)")
+        ax2.plot(
+            labels,
+            [r["velocity_along_m_s"] for r in rows],
+            "o-",
+            label="velocity along command (m/s)",
+        )
         ax2.set_ylabel("velocity along command (m/s)")
         ax3 = ax2.twinx()
-        ax3.plot(labels, [r["heading_error_deg"] for r in rows], "s--", color="tab:red", label="heading error (deg)")
+        ax3.plot(
+            labels,
+            [r["heading_error_deg"] for r in rows],
+            "s--",
+            color="tab:red",
+            label="heading error (deg)",
+        )
         ax3.set_ylabel("heading error (deg)")
         ax2.set_xlabel("shell")
-        fig.suptitle("projection controller, flat ground: steering authority against shell unevenness")
+        fig.suptitle(
+            "projection controller, flat ground: steering authority against shell unevenness"
+        )
         fig.tight_layout()
         rows.append({"plot": examples.save(fig, out_dir, "shell_sweep", "shell_sweep.png"),
                      "figure": fig})

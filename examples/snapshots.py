@@ -2,8 +2,9 @@
 
     python examples/snapshots.py        # writes runs/snapshots/snapshots_turn.png and _jump.png
 
-PyBullet's TinyRenderer draws each frame (getCameraImage, no GUI); the robot's pixels (from the segmentation
-mask) are pasted onto the first frame, older ones fainter, so one picture shows the motion.
+PyBullet's TinyRenderer draws each frame (getCameraImage, no GUI); the robot's pixels (from the
+segmentation mask) are pasted onto the first frame, older ones fainter, so one picture shows the
+motion.
 """
 import os
 
@@ -19,15 +20,19 @@ WIDTH, HEIGHT = 640, 400
 
 def _camera(env, eye, target):
     view = p.computeViewMatrix(eye, target, [0, 0, 1], physicsClientId=env.client)
-    projection = p.computeProjectionMatrixFOV(45, WIDTH / HEIGHT, 0.05, 30, physicsClientId=env.client)
-    _, _, rgba, _, segmentation = p.getCameraImage(WIDTH, HEIGHT, view, projection, renderer=p.ER_TINY_RENDERER,
-                                                   physicsClientId=env.client)
+    projection = p.computeProjectionMatrixFOV(
+        45, WIDTH / HEIGHT, 0.05, 30, physicsClientId=env.client
+    )
+    _, _, rgba, _, segmentation = p.getCameraImage(
+        WIDTH, HEIGHT, view, projection, renderer=p.ER_TINY_RENDERER, physicsClientId=env.client
+    )
     rgb = np.asarray(rgba, dtype=np.uint8).reshape(HEIGHT, WIDTH, 4)[:, :, :3].astype(float)
     return rgb, np.asarray(segmentation).reshape(HEIGHT, WIDTH) == env.robot
 
 
 def overlay(frames) -> np.ndarray:
-    """frames: (rgb, robot_mask) pairs, oldest first. Later frames drawn over earlier, older ones faded."""
+    """frames: (rgb, robot_mask) pairs, oldest first. Later frames drawn over earlier, older
+    ones faded."""
     canvas = frames[0][0].copy()
     background = frames[0][0].copy()
     for k, (rgb, mask) in enumerate(frames):
@@ -37,7 +42,8 @@ def overlay(frames) -> np.ndarray:
 
 
 def _controller():
-    """The shipped policy if there is one (the paper's figure shows the learned controller), else projection."""
+    """The shipped policy if there is one (the paper's figure shows the learned controller),
+    else projection."""
     try:
         import train
         return train.load_policy(train.SHIPPED_POLICY)
@@ -46,10 +52,14 @@ def _controller():
 
 
 def turning_frames(seconds=3.0, every_s=0.3, seed=0):
-    env = rock.RockEnv(render_mode="rgb_array", coast_steps=0, command_period_s=None, max_lean_deg=0.0)
+    env = rock.RockEnv(
+        render_mode="rgb_array", coast_steps=0, command_period_s=None, max_lean_deg=0.0
+    )
     frames = []
     try:
-        obs, _ = env.reset(seed=seed, options={"yaw": 0.0, "command": (1.0, 0.0), "motor_angle": 0.0})
+        obs, _ = env.reset(
+            seed=seed, options={"yaw": 0.0, "command": (1.0, 0.0), "motor_angle": 0.0}
+        )
         controller = _controller()
         for _ in range(60):                                   # get rolling along +x first
             obs, *_ = env.step(controller(obs))
@@ -67,7 +77,9 @@ def turning_frames(seconds=3.0, every_s=0.3, seed=0):
 
 
 def jump_frames(every_s=0.036, seed=0):
-    env = rock.RockEnv(render_mode="rgb_array", coast_steps=0, command_period_s=None, max_lean_deg=0.0)
+    env = rock.RockEnv(
+        render_mode="rgb_array", coast_steps=0, command_period_s=None, max_lean_deg=0.0
+    )
     frames = []
     try:
         env.reset(seed=seed, options={"yaw": 0.0, "motor_angle": jump.MANEUVER.start_angle_rad})
@@ -90,7 +102,10 @@ def run(plot=True, out_dir=None, seconds=3.0, seed=0) -> dict:
     """Both overlays; returns frame counts, robot pixels, the images and (plot) their paths."""
     import matplotlib.pyplot as plt
     result = {}
-    for name, frames in (("turn", turning_frames(seconds, seed=seed)), ("jump", jump_frames(seed=seed))):
+    for name, frames in (
+        ("turn", turning_frames(seconds, seed=seed)),
+        ("jump", jump_frames(seed=seed)),
+    ):
         image = overlay(frames)
         result[f"{name}_frames"] = len(frames)
         result[f"{name}_robot_pixels"] = int(sum(mask.sum() for _, mask in frames))

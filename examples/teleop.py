@@ -1,9 +1,10 @@
 """Drive ROCK yourself in the PyBullet GUI, as the operator did with the joystick (needs a display).
 
-    python examples/teleop.py            # arrows: direction | p: projection <-> policy | j: jump | r: reset | q: quit
+    python examples/teleop.py     # arrows: direction | p: projection <-> policy | j: jump | r | q
 
 The camera follows the robot; the green line is the commanded direction.
 """
+
 import time
 
 import numpy as np
@@ -12,11 +13,17 @@ import pybullet as p
 import examples
 import rock
 
-ARROWS = {p.B3G_UP_ARROW: (0, 1), p.B3G_DOWN_ARROW: (0, -1), p.B3G_LEFT_ARROW: (-1, 0), p.B3G_RIGHT_ARROW: (1, 0)}
+ARROWS = {
+    p.B3G_UP_ARROW: (0, 1),
+    p.B3G_DOWN_ARROW: (0, -1),
+    p.B3G_LEFT_ARROW: (-1, 0),
+    p.B3G_RIGHT_ARROW: (1, 0),
+}
 
 
 def direction_from_keys(keys: dict, current) -> np.ndarray:
-    """The arrows held down, added up (two give a diagonal); none held, or opposite ones, keep the current one."""
+    """The arrows held down, added up (two give a diagonal); none held, or opposite ones, keep
+    the current one."""
     total = np.zeros(2)
     for key, vector in ARROWS.items():
         if keys.get(key, 0) & p.KEY_IS_DOWN:
@@ -38,8 +45,14 @@ def load_controllers() -> dict:
 def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
     """Until q (or max_steps control steps) in the GUI; render_mode=None runs it headless (no keys).
     Returns the steps taken and the path (N, 2)."""
-    env = rock.RockEnv(render_mode=render_mode, terrain=terrain, coast_steps=0, command_period_s=None,
-                       max_lean_deg=0.0, episode_s=1e5)
+    env = rock.RockEnv(
+        render_mode=render_mode,
+        terrain=terrain,
+        coast_steps=0,
+        command_period_s=None,
+        max_lean_deg=0.0,
+        episode_s=1e5,
+    )
     controllers = load_controllers()
     names = list(controllers)
     active = 0
@@ -62,7 +75,9 @@ def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
                 active = (active + 1) % len(names)
                 print("controller:", names[active])
             if ord("j") in triggered:
-                env.apply_volts(jump.volts, steps=int(round(jump.spin_s / env.params.control_period_s)))
+                env.apply_volts(
+                    jump.volts, steps=int(round(jump.spin_s / env.params.control_period_s))
+                )
             env.set_command(direction_from_keys(keys, env.command))
             controller = controllers[names[active]]
             obs, _, terminated, _, info = env.step(controller(obs))

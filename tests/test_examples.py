@@ -11,8 +11,9 @@ import pybullet as p
 def test_jump_leaves_the_ground_long_and_high_enough(tmp_path):
     from examples import jump
     result = jump.run(plot=True, out_dir=str(tmp_path))
+    assert result["series"]["t_s"].shape == result["series"]["clearance_m"].shape
     assert result["left_ground"]
-    assert result["airborne_ms"] >= 100.0                      # issue target: >= 100 ms with no contact at all
+    assert result["airborne_ms"] >= 100.0  # issue target: >= 100 ms with no contact at all
     assert result["apex_clearance_m"] >= 0.015                 # and >= 1.5 cm under the shell
     assert result["max_pendulum_speed_rad_s"] > result["lift_off_speed_estimate_rad_s"]
     assert os.path.exists(result["plot"])
@@ -20,7 +21,8 @@ def test_jump_leaves_the_ground_long_and_high_enough(tmp_path):
 
 def test_no_jump_without_enough_voltage():
     from examples import jump
-    assert not jump.run(plot=False, volts=1.0)["left_ground"]  # 1 V cannot spin past the lift-off speed
+    # 1 V cannot spin past the lift-off speed
+    assert not jump.run(plot=False, volts=1.0)["left_ground"]
 
 
 def test_smoke_snapshots(tmp_path):
@@ -43,7 +45,7 @@ def test_teleop_keys_to_direction():
     assert np.allclose(teleop.direction_from_keys({p.B3G_UP_ARROW: down}, (1, 0)), (0, 1))
     both = teleop.direction_from_keys({p.B3G_UP_ARROW: down, p.B3G_RIGHT_ARROW: down}, (1, 0))
     assert np.allclose(both, (math.sqrt(0.5), math.sqrt(0.5)))
-    assert np.allclose(teleop.direction_from_keys({}, (0.6, 0.8)), (0.6, 0.8))          # nothing held: keep
+    assert np.allclose(teleop.direction_from_keys({}, (0.6, 0.8)), (0.6, 0.8))  # nothing held: keep
     opposite = {p.B3G_LEFT_ARROW: down, p.B3G_RIGHT_ARROW: down}
     assert np.allclose(teleop.direction_from_keys(opposite, (0, -1)), (0, -1))
 
@@ -51,10 +53,17 @@ def test_teleop_keys_to_direction():
 def test_smoke_compare():
     from examples import compare
     import rock
-    results = compare.run({"projection": rock.ProjectionController}, episodes=1, seeds=[0], first_seed=70_001)
+
+    results = compare.run(
+        {"projection": rock.ProjectionController}, episodes=1, seeds=[0], first_seed=70_001
+    )
     assert results["projection"]["rectangle"]["completed"] in ("0/1", "1/1")
-    alone = compare.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=70_001)   # first_seed reaches it
-    assert results["projection"]["per_episode_velocity_along_m_s"] == alone["per_episode_velocity_along_m_s"]
+    # first_seed reaches it
+    alone = compare.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=70_001)
+    assert (
+        results["projection"]["per_episode_velocity_along_m_s"]
+        == alone["per_episode_velocity_along_m_s"]
+    )
     other = compare.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=50_001)
     assert other["per_episode_velocity_along_m_s"] != alone["per_episode_velocity_along_m_s"]
 
@@ -70,3 +79,27 @@ def test_paired_difference_by_hand():
     assert d["velocity_along_m_s"] == pytest.approx((0.1, 0.057735), abs=1e-6)
     # the episode without a moving sample drops out: -10, -10 -> mean -10, spread 0
     assert d["heading_error_deg"] == pytest.approx((-10.0, 0.0))
+
+
+def test_smoke_teleop_headless():
+    from examples import teleop
+    result = teleop.run(max_steps=30, render_mode=None)
+    assert result["steps"] == 30 and result["path"].shape == (31, 2)
+
+
+def test_print_shell_writes_two_closed_halves(tmp_path):
+    from examples import print_shell
+    result = print_shell.run(out_dir=str(tmp_path))
+    for name in print_shell.HALVES:
+        assert result[name]["closed"]
+        triangles = print_shell.read_stl(result[name]["path"])
+        assert len(triangles) == result[name]["triangles"]
+
+
+def test_examples_write_only_under_runs(tmp_path, monkeypatch):
+    from examples import projection_demo
+    monkeypatch.chdir(tmp_path)
+    out = projection_demo.run(seconds=0.2, directions=1)
+    assert os.path.relpath(out["plot"], tmp_path).startswith("runs")
+    assert len(out["paths"]) == 1 and out["figure"] is not None
+    assert sorted(os.listdir(tmp_path)) == ["runs"]

@@ -8,8 +8,17 @@ import train
 
 
 def tiny(tmp_path, **kw):
-    return train.TrainConfig(**{"total_steps": 2 * 4 * 16, "num_envs": 4, "steps_per_env": 16, "num_workers": 2,
-                                "checkpoint_every": 1, "run_dir": str(tmp_path / "run"), **kw})
+    return train.TrainConfig(
+        **{
+            "total_steps": 2 * 4 * 16,
+            "num_envs": 4,
+            "steps_per_env": 16,
+            "num_workers": 2,
+            "checkpoint_every": 1,
+            "run_dir": str(tmp_path / "run"),
+            **kw,
+        }
+    )
 
 
 def test_behaviour_clone_fits_the_projection_controller():
@@ -27,7 +36,12 @@ def test_behaviour_clone_fits_the_projection_controller():
     model = train.ActorCritic()
     obs_array, actions = np.array(rows, np.float32), np.array(labels, np.float32)
     with torch.no_grad():
-        before = float(((model.actor(torch.as_tensor(obs_array)).clamp(-1, 1) - torch.as_tensor(actions)) ** 2).mean())
+        before = float(
+            (
+                (model.actor(torch.as_tensor(obs_array)).clamp(-1, 1) - torch.as_tensor(actions))
+                ** 2
+            ).mean()
+        )
     after = recipe.behaviour_clone(model, obs_array, actions, epochs=40)
     assert after < 0.1 * before and after < 0.02
 
@@ -36,7 +50,9 @@ def test_critic_warmup_leaves_the_actor_as_it_was(tmp_path):
     torch.manual_seed(0)
     initial = train.ActorCritic(init_std=0.5)        # the seed-0 network train() builds first
     config = tiny(tmp_path, total_steps=64, init_std=0.5)
-    result = train.train(config, recipe.Recipe(recipe.RecipeConfig(critic_warmup_iterations=1), config))
+    result = train.train(
+        config, recipe.Recipe(recipe.RecipeConfig(critic_warmup_iterations=1), config)
+    )
     state = torch.load(result["checkpoint"], weights_only=True)["model"]
     for name, value in initial.state_dict().items():
         if name.startswith("actor") or name == "log_std":
@@ -56,41 +72,53 @@ def test_projection_actions_match_the_projection_controller():
     finally:
         env.close()
     batch = np.array(batch)
-    expected = np.array([rock.ProjectionController()(o) for o in batch])       # fresh, so kd plays no part
+    # fresh, so kd plays no part
+    expected = np.array([rock.ProjectionController()(o) for o in batch])
     np.testing.assert_allclose(recipe.projection_actions(batch), expected, atol=1e-6)
-    assert 0.05 < np.mean(np.abs(expected) == 1.0) < 0.95                     # both saturated and linear cases
-    # The smooth teacher, by hand for motor angle 0 and projection angle e: kp e / 21 clipped, and within 0.5 rad
+    assert 0.05 < np.mean(np.abs(expected) == 1.0) < 0.95  # both saturated and linear cases
+    # The smooth teacher, by hand for motor angle 0 and projection angle e: kp e / 21 clipped, and
+    # within 0.5 rad
     # of e = +-pi at most (pi - |e|) / 0.5 in size.
     col = rock.OBS_INDEX
     errors = np.array([0.2, -0.5, 2.0, np.pi - 0.25, np.pi - 0.05, -np.pi + 0.05])
     frames = np.zeros((len(errors), rock.OBS_SIZE), np.float32)
     frames[:, col["cos_motor_angle"]] = 1.0
-    frames[:, col["sin_projection_angle"]], frames[:, col["cos_projection_angle"]] = np.sin(errors), np.cos(errors)
+    frames[:, col["sin_projection_angle"]], frames[:, col["cos_projection_angle"]] = np.sin(
+        errors
+    ), np.cos(errors)
     smooth = recipe.projection_actions(frames, ramp_rad=0.5)[:, 0]
     np.testing.assert_allclose(smooth, [4 / 21, -10 / 21, 1.0, 0.5, 0.1, -0.1], atol=1e-5)
-    np.testing.assert_allclose(recipe.projection_actions(frames)[3:, 0], [1.0, 1.0, -1.0], atol=1e-6)  # it jumps
+    # it jumps
+    np.testing.assert_allclose(
+        recipe.projection_actions(frames)[3:, 0], [1.0, 1.0, -1.0], atol=1e-6
+    )
 
 
 def test_imitation_weight_falls_linearly_to_its_end_fraction():
     config = recipe.RecipeConfig(imitation_coef=2.0, imitation_end=0.2)
-    # 11 iterations: 2.0 at the first, 2.0 * 0.2 = 0.4 at the last, 2.0 * (1 - 0.8 * 0.5) = 1.2 half way
+    # 11 iterations: 2.0 at the first, 2.0 * 0.2 = 0.4 at the last, 2.0 * (1 - 0.8 * 0.5) = 1.2
+    # half way
     assert [round(recipe.imitation_weight(config, k, 11), 9) for k in (0, 5, 10)] == [2.0, 1.2, 0.4]
-    assert recipe.imitation_weight(recipe.RecipeConfig(imitation_coef=1.5), 7, 11) == 1.5      # default end: constant
-    assert recipe.imitation_weight(config, 0, 1) == 2.0                                        # one iteration
+    # default end: constant
+    assert recipe.imitation_weight(recipe.RecipeConfig(imitation_coef=1.5), 7, 11) == 1.5
+    assert recipe.imitation_weight(config, 0, 1) == 2.0  # one iteration
 
 
 def test_rough_robots_get_the_rough_imitation_factor():
     config = recipe.RecipeConfig(imitation_rough=0.2)
     weights = recipe.robot_imitation_weights(config, ["rough", "flat", "rough", "flat"])
     assert weights.tolist() == pytest.approx([0.2, 1.0, 0.2, 1.0])
-    # the training batch is flattened from (T, N) as row t * N + robot, so np.tile(weights, T) follows the robots
+    # the training batch is flattened from (T, N) as row t * N + robot, so np.tile(weights, T)
+    # follows the robots
     assert np.tile(weights, 3).reshape(3, 4)[:, 0].tolist() == pytest.approx([0.2] * 3)
 
 
 @pytest.mark.parametrize("field, value", [("imitation_end", 1.5), ("teacher_ramp_rad", -0.1),
                                           ("warm_start_steps", -1)])
 def test_bad_recipe_values_name_the_field_and_its_range(field, value):
-    with pytest.raises(ValueError, match=rf"RecipeConfig\.{field} = .* outside the allowed range \["):
+    with pytest.raises(
+        ValueError, match=rf"RecipeConfig\.{field} = .* outside the allowed range \["
+    ):
         recipe.RecipeConfig(**{field: value})
 
 

@@ -26,7 +26,8 @@ def test_projection_angle_hand_poses():
     # upside down (pi about x): u = x, v = -y, w = -z; atan2(1, 0) = pi/2, plus pi for w_z < 0
     flipped = quat_about([1, 0, 0], math.pi)
     assert rock.projection_angle(flipped, (0, 1)) == pytest.approx(1.5 * math.pi)
-    # yawed 90 deg: u = y, v = -x; d = x is along -v: atan2(u_x d_y - u_y d_x, v_y d_x - v_x d_y) = atan2(-1, 0)
+    # yawed 90 deg: u = y, v = -x; d = x is along -v:
+    # atan2(u_x d_y - u_y d_x, v_y d_x - v_x d_y) = atan2(-1, 0)
     yawed = quat_about([0, 0, 1], math.pi / 2)
     assert rock.projection_angle(yawed, (1, 0)) == pytest.approx(-math.pi / 2)
 
@@ -76,22 +77,29 @@ def test_observation_frame_scales_clips_and_orders():
 
 def test_motor_model_numbers():
     params = rock.RockParams()
-    assert rock.motor_torque(params, 21.0, 0.0) == pytest.approx(0.16)                  # V = 42 clipped to 15
+    assert rock.motor_torque(params, 21.0, 0.0) == pytest.approx(0.16)  # V = 42 clipped to 15
     assert rock.motor_torque(params, 5.0, 0.0) == pytest.approx(0.16 * 10 / 15)         # V = 2 x 5
-    assert rock.motor_torque(params, 300.0, 276.0) == pytest.approx(0.0, abs=1e-12)    # full voltage, no-load speed
-    assert rock.motor_torque(params, 0.0, 10.0, gain=4.0) == pytest.approx(0.16 * (-15 / 15 - 10 / 276))
+    # full voltage, no-load speed
+    assert rock.motor_torque(params, 300.0, 276.0) == pytest.approx(0.0, abs=1e-12)
+    assert rock.motor_torque(params, 0.0, 10.0, gain=4.0) == pytest.approx(
+        0.16 * (-15 / 15 - 10 / 276)
+    )
 
 
 def test_reward_terms_by_hand():
     weights = rock.TaskConfig().reward_weights
-    terms = rock.reward_terms(np.array([0.3, 0.4]), np.array([1.0, 0.0]), 0.5, 0.0, 10.0, 8.0, 2.0, weights, 0.012)
+    terms = rock.reward_terms(
+        np.array([0.3, 0.4]), np.array([1.0, 0.0]), 0.5, 0.0, 10.0, 8.0, 2.0, weights, 0.012
+    )
     assert terms["direction"] == pytest.approx(100 * 0.3 * 0.012)
     assert terms["misalignment"] == pytest.approx(-50 * 0.4 * 0.012)
     assert terms["regularise"] == pytest.approx(math.exp(-1.0) * 0.012)
     assert terms["action_rate"] == pytest.approx(-0.25 * 0.012)
     assert terms["motor_velocity_rate"] == pytest.approx(-0.1 * 4.0 * 0.012)
     assert terms["keep_rolling"] == pytest.approx(3 * 0.012)
-    fast = rock.reward_terms(np.array([2.0, 0.0]), np.array([1.0, 0.0]), 0, 0, 0, 0, 0, weights, 0.012)
+    fast = rock.reward_terms(
+        np.array([2.0, 0.0]), np.array([1.0, 0.0]), 0, 0, 0, 0, 0, weights, 0.012
+    )
     assert fast["direction"] == pytest.approx(100 * 0.5 * 0.012)         # capped at 0.5 m/s
 
 
@@ -106,7 +114,9 @@ def test_same_seed_same_trajectory_and_obs_matches_state():
             rows.append(obs)
         position, quat, linear, angular, motor_angle, motor_velocity = env.state()
         gyro = rock.rotation_matrix(quat).T @ np.asarray(angular)
-        frame = rock.observation_frame(math.sin(59 / 5), env.command, quat, gyro, motor_angle, motor_velocity)
+        frame = rock.observation_frame(
+            math.sin(59 / 5), env.command, quat, gyro, motor_angle, motor_velocity
+        )
         assert np.allclose(obs[:15], frame, atol=1e-6)
         assert np.array_equal(obs[15:30], rows[-2][:15])                 # history: newest first
         trajectories.append(np.array(rows))
@@ -119,7 +129,8 @@ def test_check_env_and_make_without_warnings():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         env = gymnasium.make("Rock-v0")
-        # The render check would open the "human" GUI, which needs a display; rgb_array is checked below.
+        # The render check would open the "human" GUI, which needs a display; rgb_array is
+        # checked below.
         check_env(env.unwrapped, skip_render_check=True)
         env.close()
         from gymnasium.utils.passive_env_checker import env_render_passive_checker
@@ -145,7 +156,7 @@ def test_bad_inputs_raise():
         env.reset(options={"command": (0, 0)})
     with pytest.raises(ValueError, match="unknown reset options"):
         env.reset(options={"speed": 1})
-    env.step([0.0])                                                       # still usable after the errors
+    env.step([0.0])  # still usable after the errors
     env.close()
     env.close()                                                           # twice is fine
     with pytest.raises(ValueError, match="terrain"):
@@ -157,7 +168,9 @@ def test_bad_inputs_raise():
 def test_blow_up_ends_the_episode_with_a_reason():
     env = rock.RockEnv()
     env.reset(seed=0)
-    p.resetBasePositionAndOrientation(env.robot, [0, 0, 5.0], [0, 0, 0, 1], physicsClientId=env.client)
+    p.resetBasePositionAndOrientation(
+        env.robot, [0, 0, 5.0], [0, 0, 0, 1], physicsClientId=env.client
+    )
     obs, _, terminated, _, info = env.step([0.0])
     assert terminated and info["reason"] == "left the world" and np.all(np.isfinite(obs))
     env.reset(seed=0)
@@ -181,7 +194,9 @@ def test_robot_rests_on_its_shell():
 
 
 def test_projection_controller_tracks_on_flat_ground():
-    score = compare.evaluate_tracking(rock.ProjectionController(), episodes=2, seed=0, terrain="flat", randomize=False)
+    score = compare.evaluate_tracking(
+        rock.ProjectionController(), episodes=2, seed=0, terrain="flat", randomize=False
+    )
     assert score["velocity_along_m_s"] > 0.2
     assert score["heading_error_deg"] < 60
     per_episode = score["per_episode_velocity_along_m_s"]
@@ -192,7 +207,10 @@ def test_projection_controller_tracks_on_flat_ground():
 
 def test_smoke_rectangle_projection(tmp_path):
     from examples import rectangle
-    result = rectangle.run("projection", "flat", seed=0, plot=True, out_dir=str(tmp_path), time_limit_s=60)
+
+    result = rectangle.run(
+        "projection", "flat", seed=0, plot=True, out_dir=str(tmp_path), time_limit_s=60
+    )
     assert result["completed"] and os.path.exists(result["plot"])
     assert result["mean_speed_m_s"] == pytest.approx(10.0 / result["time_s"], rel=1e-3)
 
@@ -216,7 +234,7 @@ def test_smoke_projection_demo(tmp_path):
     from examples import projection_demo
     out = projection_demo.run(plot=True, seconds=1.0, directions=2, out_dir=str(tmp_path))
     assert len(out["runs"]) == 2 and os.path.exists(out["plot"])
-    assert out["runs"][0]["along_m"] > 0.1            # along its rolling direction it moves off at once
+    assert out["runs"][0]["along_m"] > 0.1  # along its rolling direction it moves off at once
 
 
 def test_waypoint_commands_point_at_the_target_and_move_on_when_reached():
@@ -228,17 +246,97 @@ def test_waypoint_commands_point_at_the_target_and_move_on_when_reached():
         assert 1.0 <= distance <= 3.0 and np.all(np.abs(target) <= 2.0)
         for _ in range(5):
             obs, _, _, _, info = env.step(np.array([0.5]))
-            towards = (target - info["position"][:2]) / np.linalg.norm(target - info["position"][:2])
+            towards = (target - info["position"][:2]) / np.linalg.norm(
+                target - info["position"][:2]
+            )
             np.testing.assert_allclose(info["command"], towards, atol=1e-9)
-            np.testing.assert_allclose(obs[1:3], towards, atol=1e-6)          # the observed command is that one
+            # the observed command is that one
+            np.testing.assert_allclose(obs[1:3], towards, atol=1e-6)
         position, quat = p.getBasePositionAndOrientation(env.robot, physicsClientId=env.client)
-        p.resetBasePositionAndOrientation(env.robot, [target[0] + 0.1, target[1], position[2]], quat,
-                                          physicsClientId=env.client)      # within the 0.2 m radius
+        p.resetBasePositionAndOrientation(
+            env.robot, [target[0] + 0.1, target[1], position[2]], quat, physicsClientId=env.client
+        )  # within the 0.2 m radius
         obs, _, _, _, info = env.step(np.array([0.0]))
         assert not np.array_equal(env.waypoint, target)
         assert 1.0 <= np.linalg.norm(env.waypoint - info["position"][:2]) <= 3.0
-        assert env.next_command_step is None                                 # no timed resampling as well
+        assert env.next_command_step is None  # no timed resampling as well
     finally:
         env.close()
     with pytest.raises(ValueError, match="command_mode='circle'"):
         rock.RockEnv(command_mode="circle")
+
+
+def test_episode_s_truncates_at_the_one_time_limit():
+    env = rock.RockEnv(episode_s=1.0, coast_steps=0)
+    env.reset(seed=0)
+    flags = [env.step([0.0])[3] for _ in range(83)]
+    assert flags == [False] * 82 + [True]                      # round(1 / 0.012) = 83 steps
+    assert env.max_steps == rock.episode_steps(env.task, env.params) == 83
+    env.close()
+
+
+def test_step_and_render_before_reset_say_so():
+    env = rock.RockEnv(render_mode="rgb_array")
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step([0.0])
+    with pytest.raises(RuntimeError, match="reset"):
+        env.render()
+    env.close()
+
+
+def test_human_render_branch_moves_the_camera(monkeypatch):
+    env = rock.RockEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    env.render_mode = "human"                                  # the GUI branch, without a GUI
+    calls = []
+    monkeypatch.setattr(rock.p, "resetDebugVisualizerCamera", lambda *a, **kw: calls.append(a))
+    _, _, _, _, info = env.step([0.3])
+    assert len(calls) == 1 and np.allclose(calls[0][3], info["position"])
+    env.close()
+
+
+def test_human_render_without_a_reachable_display_raises(monkeypatch):
+    monkeypatch.setenv("DISPLAY", ":987")                      # no such X server socket
+    with pytest.raises(RuntimeError, match="display"):
+        rock.RockEnv(render_mode="human")
+
+
+def test_rough_resets_reuse_one_height_field_and_do_not_grow():
+    import resource
+    env = rock.RockEnv(terrain="rough")
+    for k in range(50):
+        env.reset(seed=k)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    for k in range(1000):
+        env.reset(seed=k)
+    grown_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024
+    assert grown_mb < 20                                       # a new field each time: over 1 GB
+    env.close()
+
+
+def test_impossible_waypoints_raise_instead_of_looping():
+    with pytest.raises(ValueError, match="waypoint_distance_m"):
+        rock.RockEnv(command_mode="waypoints", waypoint_distance_m=(10, 20))
+    env = rock.RockEnv(command_mode="waypoints", waypoint_distance_m=(3.0, 3.5), terrain_size_m=5.0)
+    with pytest.raises(ValueError, match="no waypoint"):
+        env.reset(seed=0)                                      # 2.83 m is the farthest inside
+    env.close()
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("pendulum_mass_kg", -0.1),
+        ("voltage_limit_v", -15.0),
+        ("physics_dt_s", 0.0),
+        ("control_period_s", float("nan")),
+    ],
+)
+def test_bad_physical_parameters_name_the_field(field, value):
+    with pytest.raises(ValueError, match=rf"RockParams\.{field} = .* outside the allowed range"):
+        rock.RockParams(**{field: value})
+
+
+def test_partial_reward_weights_are_refused():
+    with pytest.raises(ValueError, match="needs exactly"):
+        rock.TaskConfig(reward_weights={"direction": 1.0})

@@ -9,13 +9,16 @@ from examples import print_shell, shell_gallery
 SPHERE = shell.ShellParams(radius_m=0.07, half_length_m=0.07, bulge=0.0, dent=0.0)
 
 
-@pytest.mark.parametrize("params", [shell.ShellParams(), SPHERE, shell.ShellParams(bulge=0.3, dent=0.3)])
+@pytest.mark.parametrize(
+    "params", [shell.ShellParams(), SPHERE, shell.ShellParams(bulge=0.3, dent=0.3)]
+)
 def test_mesh_is_watertight_and_outward(params):
     mesh = shell.make_shell(params)
     edges = shell.edge_counts(mesh)
     assert set(edges["per_edge"].tolist()) == {2}          # every edge shared by exactly two faces
-    assert edges["consistent"]                              # each directed edge once: one orientation
-    assert len(np.unique(mesh.vertices.round(12), axis=0)) == len(mesh.vertices)   # no duplicate seam vertices
+    assert edges["consistent"]  # each directed edge once: one orientation
+    # no duplicate seam vertices
+    assert len(np.unique(mesh.vertices.round(12), axis=0)) == len(mesh.vertices)
     assert shell.mass_properties(mesh, 1.0)["volume_m3"] > 0                       # outward normals
     # Euler characteristic of a sphere: V - E + F = 2
     assert len(mesh.vertices) - len(edges["per_edge"]) + len(mesh.faces) == 2
@@ -33,7 +36,8 @@ def test_sphere_volume_and_inertia_within_one_percent():
     wall = 0.003
     thin = shell.mass_properties(mesh, mass_kg=2.0, thickness_m=wall)
     inner = radius - wall
-    exact = 0.4 * 2.0 * (radius ** 5 - inner ** 5) / (radius ** 3 - inner ** 3)      # thick spherical shell
+    # thick spherical shell
+    exact = 0.4 * 2.0 * (radius ** 5 - inner ** 5) / (radius ** 3 - inner ** 3)
     assert np.allclose(np.diag(thin["inertia_kg_m2"]), exact, rtol=0.01)
     assert thin["volume_m3"] == pytest.approx(4 / 3 * np.pi * (radius ** 3 - inner ** 3), rel=0.01)
 
@@ -73,7 +77,9 @@ def test_tilt_changes_sign_within_a_turn_and_sphere_stays_level():
 def test_hull_departure_is_zero_for_a_sphere_and_grows_with_the_dent():
     assert shell_gallery.hull_departure(shell.make_shell(SPHERE)).max() < 1e-9
     default = shell_gallery.hull_departure(shell.make_shell(shell.ShellParams())).max()
-    deep = shell_gallery.hull_departure(shell.make_shell(shell.ShellParams(bulge=0.3, dent=0.3))).max()
+    deep = shell_gallery.hull_departure(
+        shell.make_shell(shell.ShellParams(bulge=0.3, dent=0.3))
+    ).max()
     assert 1e-4 < default < deep
 
 
@@ -108,10 +114,22 @@ def test_printable_halves_are_closed_walls():
     assert sum(volumes) == pytest.approx(area * params.wall_m, rel=0.05)
 
 
-@pytest.mark.parametrize("field, value", [("radius_m", -0.01), ("half_length_m", 0.0), ("dent", 0.95),
-                                          ("bulge", -0.1), ("n_around", 7), ("n_around", 4), ("n_rings", 2),
-                                          ("wall_m", 0.05), ("radius_m", float("nan")),
-                                          ("radius_m", "0.06"), ("n_rings", True)])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("radius_m", -0.01),
+        ("half_length_m", 0.0),
+        ("dent", 0.95),
+        ("bulge", -0.1),
+        ("n_around", 7),
+        ("n_around", 4),
+        ("n_rings", 2),
+        ("wall_m", 0.05),
+        ("radius_m", float("nan")),
+        ("radius_m", "0.06"),
+        ("n_rings", True),
+    ],
+)
 def test_bad_parameters_raise_with_name_value_and_range(field, value):
     with pytest.raises(ValueError) as error:
         shell.make_shell(shell.ShellParams(**{field: value}))

@@ -13,11 +13,15 @@ import train
 def test_gae_by_hand_with_a_timeout_and_a_terminal():
     rewards = np.array([[1.0], [2.0], [3.0]])
     values = np.array([[0.5], [1.0], [1.5]])
-    next_values = np.array([[1.0], [2.0], [9.0]])        # step 1 cut off (V = 2.0), step 2 terminal (ignored)
+    # step 1 cut off (V = 2.0), step 2 terminal (ignored)
+    next_values = np.array([[1.0], [2.0], [9.0]])
     terminated = np.array([[0.0], [0.0], [1.0]])
     truncated = np.array([[0.0], [1.0], [0.0]])
-    advantages, returns = train.compute_gae(rewards, values, next_values, terminated, truncated, 0.9, 0.5)
-    # t=2: 3 + 0 - 1.5 = 1.5; t=1: 2 + 0.9 x 2.0 - 1.0 = 2.8 (no carry past the cut); t=0: 1 + 0.9 - 0.5 + 0.45 x 2.8
+    advantages, returns = train.compute_gae(
+        rewards, values, next_values, terminated, truncated, 0.9, 0.5
+    )
+    # t=2: 3 + 0 - 1.5 = 1.5; t=1: 2 + 0.9 x 2.0 - 1.0 = 2.8 (no carry past the cut);
+    # t=0: 1 + 0.9 - 0.5 + 0.45 x 2.8
     assert np.allclose(advantages[:, 0], [2.66, 2.8, 1.5])
     assert np.allclose(returns[:, 0], [3.16, 3.8, 3.0])
 
@@ -25,20 +29,38 @@ def test_gae_by_hand_with_a_timeout_and_a_terminal():
 def test_ppo_loss_by_hand():
     log_prob0, log_prob1 = -0.5 * math.log(2 * math.pi), -0.5 - 0.5 * math.log(2 * math.pi)
     loss, parts = train.ppo_loss(
-        mean=torch.zeros(2, 1), log_std=torch.zeros(1), value=torch.tensor([1.0, 0.0]),
+        mean=torch.zeros(2, 1),
+        log_std=torch.zeros(1),
+        value=torch.tensor([1.0, 0.0]),
         actions=torch.tensor([[0.0], [1.0]]),
-        old_log_prob=torch.tensor([log_prob0 - math.log(1.5), log_prob1 - math.log(0.5)]),   # ratios 1.5, 0.5
-        old_value=torch.tensor([0.5, 0.0]), advantages=torch.tensor([1.0, 1.0]), returns=torch.tensor([2.0, 0.1]),
-        clip=0.2, value_coef=1.0, entropy_coef=0.01)
-    assert parts["policy_loss"] == pytest.approx(-(1.2 + 0.5) / 2)           # ratio 1.5 clipped to 1.2
-    assert parts["value_loss"] == pytest.approx((1.69 + 0.01) / 2)           # clipped value 0.7 is worse: 1.3^2
+        # ratios 1.5, 0.5
+        old_log_prob=torch.tensor([log_prob0 - math.log(1.5), log_prob1 - math.log(0.5)]),
+        old_value=torch.tensor([0.5, 0.0]),
+        advantages=torch.tensor([1.0, 1.0]),
+        returns=torch.tensor([2.0, 0.1]),
+        clip=0.2,
+        value_coef=1.0,
+        entropy_coef=0.01,
+    )
+    assert parts["policy_loss"] == pytest.approx(-(1.2 + 0.5) / 2)  # ratio 1.5 clipped to 1.2
+    # clipped value 0.7 is worse: 1.3^2
+    assert parts["value_loss"] == pytest.approx((1.69 + 0.01) / 2)
     assert parts["entropy"] == pytest.approx(0.5 + 0.5 * math.log(2 * math.pi))
-    assert loss.item() == pytest.approx(-0.85 + 0.85 - 0.01 * parts["entropy"], abs=1e-6)   # float32
+    assert loss.item() == pytest.approx(-0.85 + 0.85 - 0.01 * parts["entropy"], abs=1e-6)  # float32
 
 
 def tiny(tmp_path, **kw):
-    return train.TrainConfig(**{"total_steps": 2 * 4 * 16, "num_envs": 4, "steps_per_env": 16, "num_workers": 2,
-                                "checkpoint_every": 1, "run_dir": str(tmp_path / "run"), **kw})
+    return train.TrainConfig(
+        **{
+            "total_steps": 2 * 4 * 16,
+            "num_envs": 4,
+            "steps_per_env": 16,
+            "num_workers": 2,
+            "checkpoint_every": 1,
+            "run_dir": str(tmp_path / "run"),
+            **kw,
+        }
+    )
 
 
 def test_tiny_training_checkpoints_loads_and_resumes(tmp_path):
@@ -66,13 +88,15 @@ def test_same_seed_same_first_iteration_losses(tmp_path):
 
 def test_wrong_shape_checkpoint_raises(tmp_path):
     result = train.train(tiny(tmp_path, total_steps=64, hidden="32,16"))
-    assert train.load_policy(result["checkpoint"]).model.hidden == (32, 16)     # the shape it stores
+    assert train.load_policy(result["checkpoint"]).model.hidden == (32, 16)  # the shape it stores
     with pytest.raises(ValueError, match="other settings.*'hidden': \\('32,16', '512,256,128'\\)"):
         train.train(tiny(tmp_path, total_steps=128, resume=result["checkpoint"]))
     state = torch.load(result["checkpoint"], weights_only=True)
     state["obs_spec"] = state["obs_spec"][::-1]
     torch.save(state, tmp_path / "other_obs.pt")
-    with pytest.raises(ValueError, match="observation definition differs.*position 0: .*'last_action'"):
+    with pytest.raises(
+        ValueError, match="observation definition differs.*position 0: .*'last_action'"
+    ):
         train.load_policy(tmp_path / "other_obs.pt")
 
 
@@ -91,18 +115,29 @@ def test_reward_override_names_are_checked():
         train.TrainConfig(reward="speed=1")
 
 
-@pytest.mark.parametrize("field, value", [("gamma", float("nan")), ("num_workers", 9), ("total_steps", 0),
-                                          ("checkpoint_every", 0), ("max_grad_norm", -1.0),
-                                          ("entropy_coef", float("nan")), ("learning_rate", "0.1")])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("gamma", float("nan")),
+        ("num_workers", 9),
+        ("total_steps", 0),
+        ("checkpoint_every", 0),
+        ("max_grad_norm", -1.0),
+        ("entropy_coef", float("nan")),
+        ("learning_rate", "0.1"),
+    ],
+)
 def test_bad_config_values_name_the_field_and_its_range(field, value):
-    with pytest.raises(ValueError, match=rf"TrainConfig\.{field} = .* outside the allowed range \["):
+    with pytest.raises(
+        ValueError, match=rf"TrainConfig\.{field} = .* outside the allowed range \["
+    ):
         train.TrainConfig(num_envs=8, **{field: value})
 
 
 def test_resume_restores_the_checkpoints_settings_and_keeps_each_log_row_once(tmp_path):
     first = train.train(tiny(tmp_path, total_steps=3 * 64, checkpoint_every=2))
     state = torch.load(first["checkpoint"], weights_only=True)
-    state["iteration"], state["steps"] = 2, 128                  # as if killed after iteration 3's row
+    state["iteration"], state["steps"] = 2, 128  # as if killed after iteration 3's row
     torch.save(state, first["checkpoint"])
     config = train.config_from_args({"resume": first["checkpoint"], "total_steps": 4 * 64})
     assert config.run_dir == str(tmp_path / "run") and config.checkpoint_every == 2
