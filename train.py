@@ -21,8 +21,12 @@ import signal
 import time
 
 import numpy as np
-import torch
-import torch.nn as nn
+
+# Idle OpenMP threads sleep instead of spinning: set before torch starts its thread pool. Spinning,
+# a PPO update took 1.24 s alone and 2.60 s beside two busy processes; sleeping, 0.32 and 1.02 s.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+import torch  # noqa: E402
+import torch.nn as nn  # noqa: E402
 
 import rock
 import shell

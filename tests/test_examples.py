@@ -103,3 +103,21 @@ def test_examples_write_only_under_runs(tmp_path, monkeypatch):
     assert os.path.relpath(out["plot"], tmp_path).startswith("runs")
     assert len(out["paths"]) == 1 and out["figure"] is not None
     assert sorted(os.listdir(tmp_path)) == ["runs"]
+
+
+def test_learning_curve_reads_a_training_log(tmp_path):
+    from examples import learning_curve
+    log = os.path.join(os.path.dirname(__file__), "..", "policies", "rock_policy_log.csv")
+    out = learning_curve.run(log, baseline_m_s=0.16, out_dir=str(tmp_path))
+    assert os.path.exists(out["plot"]) and len(out["log"]["steps"]) == 684
+
+
+@pytest.mark.parametrize("script", ["rectangle", "compare", "jump", "snapshots", "shell_gallery",
+                                    "shell_sweep", "projection_demo", "teleop", "benchmark",
+                                    "print_shell", "learning_curve"])
+def test_every_example_script_has_help(script):
+    import subprocess
+    import sys
+    path = os.path.join(os.path.dirname(__file__), "..", "examples", f"{script}.py")
+    out = subprocess.run([sys.executable, path, "--help"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "usage" in out.stdout, out.stderr[-500:]
