@@ -84,6 +84,12 @@ class RockParams:
     """One environment step (paper's simulation: 12 ms, about 83 Hz)."""
     physics_dt_s: float = 0.003
     """One physics step; control_period_s must be a whole number of them."""
+    firmware_loop: bool = False
+    """Model the firmware's loop: the voltage law once per control step, from the motor speed read
+    at the step's start, applied action_delay_s later (False: the law at every physics step)."""
+    action_delay_s: float = 0.003
+    """With firmware_loop, sensing to action: the firmware's estimated 3.3-4 ms (firmware/README.md,
+    timing budget) on the 3 ms physics grid; randomised 0.5-2x with domain randomisation."""
 
     def __post_init__(self):
         shell.check_ranges(self, {
@@ -95,6 +101,7 @@ class RockParams:
             "voltage_limit_v": (0.1, 100.0), "lateral_friction": (0.0, 10.0),
             "rolling_friction": (0.0, 1.0), "spinning_friction": (0.0, 1.0),
             "control_period_s": (1e-4, 1.0), "physics_dt_s": (1e-5, 0.1)})
+        shell.check_ranges(self, {"action_delay_s": (0.0, self.control_period_s - self.physics_dt_s)})
         self.substeps()
 
     def substeps(self) -> int:
@@ -335,10 +342,13 @@ class RockEnv(gymnasium.Env):
         mass = np.array([prm.shell_wall_mass_kg + prm.core_mass_kg, prm.pendulum_mass_kg])
         com_shift = np.zeros((2, 3))
         friction, self.gain = prm.lateral_friction, prm.velocity_gain_v_per_rad_s
+        delay = prm.action_delay_s
         if self.task.randomize:
             mass = np.maximum(mass + rng.normal(0, 0.030, 2), 0.5 * mass)
             com_shift = np.clip(rng.normal(0, 0.01, (2, 3)), -0.02, 0.02)
             friction, self.gain = rng.uniform(0.1, 1.0), rng.uniform(2.0, 4.0)
+            if prm.firmware_loop:                          # drawn last: other draws stay as they were
+                delay *= rng.uniform(0.5, 2.0)
         pendulum_com = np.array([prm.pendulum_offset_m, 0, 0]) + com_shift[1]
         self.robot = p.createMultiBody(
             baseMass=mass[0], baseCollisionShapeIndex=self.shell_shape,
@@ -358,6 +368,7 @@ class RockEnv(gymnasium.Env):
         p.changeDynamics(self.robot, 0, jointDamping=0.0, linearDamping=0.0, angularDamping=0.0,
                          localInertiaDiagonal=[self.pendulum_inertia] * 3, physicsClientId=cid)
         p.setJointMotorControl2(self.robot, 0, p.VELOCITY_CONTROL, force=0.0, physicsClientId=cid)
+        self.delay_substeps = min(int(round(delay / prm.physics_dt_s)), prm.substeps())
         self.com_shift_m = com_shift[0]
 
     def _random_pose(self, rng, position_xy, yaw=None):
@@ -406,7 +417,7 @@ class RockEnv(gymnasium.Env):
             self._next_waypoint(np.asarray(position[:2]), rng)
             self.next_command_step = None
         self.last_action = 0.0
-        self.last_motor_velocity = 0.0
+        self.last_motor_velocity = self.volts = 0.0
         self._state = self.state()
         self.history = [self._frame(self._state)] * OBS_HISTORY
         return self._observation(), self._info({})
@@ -476,7 +487,13 @@ class RockEnv(gymnasium.Env):
         if self.task.coast_steps and self.steps % self.task.coast_period < self.task.coast_steps:
             a = 0.0  # forced coasting, as the authors trained
         target = a * ACTION_SCALE_RAD_S
-        self._drive(lambda w: motor_torque(self.params, target, w, self.gain), self.substeps)
+        if self.params.firmware_loop:       # V from the speed sensed at the step's start, late
+            old, self.volts = self.volts, self.gain * (target - self.last_motor_velocity)
+            self._drive(lambda w: volts_torque(self.params, old, w), self.delay_substeps)
+            self._drive(lambda w: volts_torque(self.params, self.volts, w),
+                        self.substeps - self.delay_substeps)
+        else:
+            self._drive(lambda w: motor_torque(self.params, target, w, self.gain), self.substeps)
         self.steps += 1
         if self.next_command_step is not None and self.steps >= self.next_command_step:
             angle = self.np_random.uniform(-np.pi, np.pi)

@@ -56,6 +56,9 @@ class TrainConfig:
     """Force the action to 0 for 100 of every 400 steps, as the authors trained."""
     randomize: bool = True
     """Domain randomisation (friction, masses, centres of mass, velocity-loop gain)."""
+    firmware_loop: bool = False
+    """Simulate the firmware's loop (rock.RockParams.firmware_loop): the voltage law once per step
+    from the speed sensed at its start, applied after the sensing-to-action delay."""
     reward: str = ""
     """Reward weights to change, "name=value,..." over rock.REWARD_WEIGHTS; "" keeps them all."""
     learning_rate: float = 1e-3
@@ -262,6 +265,7 @@ class VecRock:
         self.terrains = [terrains[i % len(terrains)] for i in range(config.num_envs)]
         specs = [({"terrain": self.terrains[i], "command_mode": modes[i % len(modes)],
                    "randomize": config.randomize, "reward_weights": reward_weights(config.reward),
+                   "params": rock.RockParams(firmware_loop=config.firmware_loop),
                    **({} if config.coast else {"coast_steps": 0})},
                   config.seed + 1000 * i + seed_offset) for i in range(config.num_envs)]
         context = mp.get_context("spawn")
@@ -557,7 +561,7 @@ def _check_resume(state, config, extension):
         raise ValueError(f"{config.resume}: a shipped policy, not a training checkpoint (no "
                          "optimiser state)")
     saved = {**state["config"], "resume": config.resume, "total_steps": config.total_steps}
-    differ = {k: (saved[k], v) for k, v in asdict(config).items() if saved.get(k) != v}
+    differ = {k: (saved.get(k), v) for k, v in asdict(config).items() if saved.get(k) != v}
     if differ or state.get("extension", {}) != extension.settings():
         raise ValueError(f"{config.resume} was trained with other settings (saved, given): "
                          f"{differ}; resume with resume_config(path) or python train.py "
@@ -567,6 +571,10 @@ def _check_resume(state, config, extension):
 def resume_config(path, total_steps=None) -> TrainConfig:
     """The TrainConfig a checkpoint was trained with, set to resume from it (optionally longer)."""
     saved = dict(load_checkpoint(path)["config"])
+    unknown = sorted(set(saved) - set(TrainConfig.__dataclass_fields__))
+    if unknown:
+        raise ValueError(f"{path} was written by an older train.py (settings {unknown} are gone); "
+                         "it cannot be resumed, only loaded")
     saved.update(resume=str(path), **({"total_steps": total_steps} if total_steps else {}))
     return TrainConfig(**saved)
 

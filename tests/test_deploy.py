@@ -1,3 +1,4 @@
+import os
 import re
 
 import numpy as np
@@ -143,3 +144,21 @@ def test_files_are_written_together_or_not_at_all(tmp_path):
         {str(tmp_path / "a.txt"): "new a", str(tmp_path / "c.bin"): b"\x01"}
     )
     assert (tmp_path / "a.txt").read_text() == "new a" and len(written) == 2
+
+
+def test_pairing_secrets_keep_their_keys_and_check_the_mac():
+    first = deploy.secrets_file("24:6F:28:AA:BB:CC")
+    again = deploy.secrets_file("24:6F:28:AA:BB:CD", existing=first)
+    keys = lambda text: re.findall(r"#define ROCK_ESPNOW_\w+ (\{[^}]*\})", text)       # noqa: E731
+    assert keys(first) == keys(again) and len(keys(first)) == 2
+    assert keys(first) != keys(deploy.secrets_file("24:6F:28:AA:BB:CC"))             # fresh: new keys
+    assert "{0x24, 0x6F, 0x28, 0xAA, 0xBB, 0xCD}" in again
+    with pytest.raises(ValueError, match="robot_mac"):
+        deploy.secrets_file("24:6F:28")
+
+
+def test_committed_config_is_what_write_firmware_generates(tmp_path):
+    model = open(deploy.SHIPPED_MODEL, "rb").read()
+    written = deploy.write_firmware(model, out_dir=str(tmp_path), source=deploy.SHIPPED_MODEL)
+    for key, path in (("config", deploy.CONFIG_PATH), ("model", deploy.MODEL_ARRAY_PATH)):
+        assert open(written[key]).read() == open(os.path.join(deploy.FIRMWARE_DIR, path)).read()

@@ -1,4 +1,5 @@
-"""The firmware's own header (firmware/libraries/rock_core/src/rock_core.h), compiled with the host's g++, against
+"""The firmware's own header (firmware/libraries/rock_core/src/rock_core.h), compiled with the
+host's g++, against
 rock.py and deploy.py: one definition of the observation, proven equal."""
 import math
 import os
@@ -59,7 +60,7 @@ def test_observation_frame_equals_the_simulators(harness):
         values = np.array(row.split(), dtype=float)
         w, x, y, z = s["quat_wxyz"]
         if abs(1 - 2 * (x * x + y * y)) < 1e-4:
-            continue          # motor axis horizontal within 1e-4: eq. (2)'s branch is decided by rounding
+            continue  # motor axis horizontal within 1e-4: eq. (2)'s branch is decided by rounding
         worst = max(worst, np.abs(values[:15] - python_frame(s)).max())
         compared += 1
     assert compared > 2950
@@ -146,7 +147,7 @@ def test_packets_valid_accepted_invalid_rejected(harness):
             corrupted.append(bytes(bad))
     rejected = [pack(4, 1, 0, 1), pack(1, 0, 0, 1), valid[:-1], valid + b"\x00", b""]
     out = harness([f"P {(p.hex() or '-')}" for p in corrupted + rejected])
-    assert all(row == "0 255" for row in out)                   # rejected and the command left untouched
+    assert all(row == "0 255" for row in out)  # rejected and the command left untouched
 
 
 def test_packet_parser_survives_random_bytes(harness):
@@ -156,7 +157,7 @@ def test_packet_parser_survives_random_bytes(harness):
     out = harness([f"P {(p.hex() or '-')}" for p in packets])
     assert len(out) == len(packets)                              # no crash, one answer each
     for p, row in zip(packets, out):
-        if row.startswith("1"):                                  # only a packet with a correct CRC may pass
+        if row.startswith("1"):  # only a packet with a correct CRC may pass
             assert len(p) == 10 and crc8(p[:9]) == p[9] and p[:3] == b"RK\x01"
 
 
@@ -183,11 +184,13 @@ def test_committed_config_holds_the_shipped_models_parameters():
 def test_jump_state_machine_follows_the_maneuver(harness):
     jump = rock.JumpManeuver()
     spin_ms = int(round(jump.spin_s * 1000))
-    lines = ["J 1 0.0 0.0 0",                                   # held, pendulum far from the start angle: aim
-             f"J 1 {jump.start_angle_rad} 0.5 10",              # aimed and still: spin at full voltage
-             f"J 1 {jump.start_angle_rad} 50 {10 + spin_ms - 1}",  # still spinning just before the end
+    lines = ["J 1 0.0 0.0 0",  # held, pendulum far from the start angle: aim
+             f"J 1 {jump.start_angle_rad} 0.5 10",  # aimed and still: spin at full voltage
+             # still spinning just before the end
+             f"J 1 {jump.start_angle_rad} 50 {10 + spin_ms - 1}",
              f"J 1 {jump.start_angle_rad} 90 {10 + spin_ms}",   # time is up: coast
-             f"J 1 {jump.start_angle_rad} 0 {10 + spin_ms + 500}",  # held on: stays done, no second jump
+             # held on: stays done, no second jump
+             f"J 1 {jump.start_angle_rad} 0 {10 + spin_ms + 500}",
              "J 0 0 0 2000", "J 1 0.0 0.0 2010"]                # released re-arms: aims again
     out = [row.split() for row in harness(lines)]
     assert out[0][0] == "1" and out[0][2] == "0" and float(out[0][1]) != 0.0

@@ -340,3 +340,20 @@ def test_bad_physical_parameters_name_the_field(field, value):
 def test_partial_reward_weights_are_refused():
     with pytest.raises(ValueError, match="needs exactly"):
         rock.TaskConfig(reward_weights={"direction": 1.0})
+
+
+def test_firmware_loop_applies_the_voltage_late_and_once_per_step():
+    def first_steps(**params):
+        env = rock.RockEnv(params=rock.RockParams(**params), coast_steps=0, max_lean_deg=0.0)
+        env.reset(seed=0, options={"motor_angle": 0.0})
+        speeds = [env.step([1.0])[4] and env.state().motor_velocity for _ in range(3)]
+        env.close()
+        return speeds
+    every_substep = first_steps()
+    once_late = first_steps(firmware_loop=True, action_delay_s=0.009)      # 3 of 4 substeps late
+    once_now = first_steps(firmware_loop=True, action_delay_s=0.0)
+    # From rest, 21 rad/s asked: 15 V from the first substep, or only for the last 3 ms of 12 ms.
+    assert once_now[0] == pytest.approx(every_substep[0], rel=0.05)
+    assert 0.1 * once_now[0] < once_late[0] < 0.5 * once_now[0]
+    with pytest.raises(ValueError, match="action_delay_s"):
+        rock.RockParams(action_delay_s=0.012)

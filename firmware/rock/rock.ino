@@ -1,12 +1,17 @@
-// rock.ino: ROCK's firmware for the Seeed XIAO ESP32S3 (Arduino framework).
-// Every control period (ROCK_CONTROL_PERIOD_US, the simulator's): read the BNO085 and the Vertiq module, build
-// the observation (rock_core.h, proven equal to rock.py by tests/test_firmware.py), run the int8 policy or the
-// projection controller, and command the motor voltage with the simulator's velocity loop.
-// Wiring, libraries and bench checks: firmware/README.md.
+// rock.ino: ROCK's firmware for the Seeed XIAO ESP32S3 (Arduino framework, board package "esp32
+// by Espressif"). Every control period (ROCK_CONTROL_PERIOD_US, 12 ms, the simulator's) it asks the
+// Vertiq module for velocity, angle and battery voltage, drains the BNO085 while the module
+// answers, builds the observation (rock_core.h, proven equal to rock.py by tests/test_firmware.py),
+// runs the int8 policy or the projection controller, and commands the motor voltage with the
+// simulator's velocity loop. The safety rules (radio watchdog, stale sensors, battery cutoff,
+// replayed packets, jump abort, step schedule) are rock_core.h's pure functions, played along a
+// timeline by tests/test_firmware_safety.py. Wiring, libraries, pairing, timing: the README.
 #include <Arduino.h>
 #include <WiFi.h>
 #include <Wire.h>
+#include <esp_heap_caps.h>
 #include <esp_now.h>
+#include <esp_random.h>
 
 #include <Adafruit_BNO08x.h>
 #include <iq_module_communication.hpp>
@@ -18,173 +23,413 @@
 #include "model_data.h"
 #include <rock_core.h>
 
-// Pins of the XIAO ESP32S3: Vertiq module on UART1 (D7 = RX, D6 = TX), BNO085 on I2C (D4 = SDA, D5 = SCL).
+// Pins of the XIAO ESP32S3: Vertiq module on UART1 (D7 = RX, D6 = TX), BNO085 on I2C (D4 = SDA,
+// D5 = SCL). 400 kHz I2C: the BNO085's fast mode; at 100 kHz the IMU reads of one step would take
+// about 8 ms of the 12 (README, timing budget).
 static const int PIN_IQ_RX = D7;
 static const int PIN_IQ_TX = D6;
+static const int PIN_IMU_SDA = D4;
+static const int PIN_IMU_SCL = D5;
+static const uint32_t I2C_HZ = 400000;
+static const uint16_t I2C_TIMEOUT_MS = 5;       // a hung bus costs a step, not Wire's 50 ms
+static const int IMU_MAX_READS = 8;             // 3 reports are due per step; more means a fault
+
+static const uint8_t espnow_pmk[ROCK_KEY_BYTES] = ROCK_ESPNOW_PMK;
+static const uint8_t espnow_lmk[ROCK_KEY_BYTES] = ROCK_ESPNOW_LMK;
 
 static Adafruit_BNO08x imu(-1);
-static IqSerial motor_serial(Serial1);
+// The Vertiq packets are pumped by hand through the library's GenericInterface (IqSerial::get would
+// block up to 10 ms per value): ask at the step start, collect the replies while the IMU is read.
+static GenericInterface motor_com;
 static MultiTurnAngleControlClient motor(0);
 static PowerMonitorClient power(0);
 
 alignas(16) static uint8_t tensor_arena[ROCK_ARENA_BYTES];
 static tflite::MicroMutableOpResolver<ROCK_MODEL_OP_COUNT> resolver;
 static tflite::MicroInterpreter* interpreter = nullptr;
+static bool policy_ready = false;               // false: never touch the interpreter
 
-// The latest command from the station, written by the ESP-NOW callback (WiFi task), read by loop().
-static portMUX_TYPE command_lock = portMUX_INITIALIZER_UNLOCKED;
-static RockCommand command = {ROCK_MODE_STOP, {1.0f, 0.0f}, 0};
-static volatile uint32_t last_command_ms = 0;
-static volatile bool have_command = false;
+// The radio link, written by the ESP-NOW callback (WiFi task, core 0), read by loop() (core 1).
+static portMUX_TYPE link_lock = portMUX_INITIALIZER_UNLOCKED;
+static RockLink radio_link;
+static RockCommand command = {ROCK_MODE_STOP, {1.0f, 0.0f}, 0, 0, ROCK_PACKET_VERSION};
+static volatile bool old_station_heard = false;
+
+static const char* refusal = nullptr;           // why the robot refuses to run, or nullptr
+static RockSchedule schedule = {false, 0, 0};
+static RockFreshness imu_fresh = {false, 0}, motor_fresh = {false, 0};
+static RockBattery battery;
+static RockJump jump_state = {ROCK_JUMP_IDLE, 0};
+static RockProjection projection = {0.0f, false};
 
 static float quat[4] = {1, 0, 0, 0};
 static float gyro[3] = {0, 0, 0};
-static bool imu_ok = false;
+static float motor_angle = 0.0f, motor_velocity = 0.0f;
 static float obs[ROCK_OBS_SIZE];
 static bool history_empty = true;
 static float last_action = 0.0f;
-static RockProjection projection = {0.0f, false};
-static RockJump jump_state = {ROCK_JUMP_IDLE, 0};
 static uint8_t last_mode = ROCK_MODE_STOP;
 
-static void on_receive(const esp_now_recv_info_t* info, const uint8_t* data, int length) {
-  if (memcmp(info->src_addr, ROCK_STATION_MAC, 6) != 0) return;      // only the paired station
-  RockCommand parsed;
-  if (!rock_parse_command(data, length, &parsed)) return;           // length, magic, version, CRC, mode
-  portENTER_CRITICAL(&command_lock);
-  command = parsed;
-  last_command_ms = millis();
-  have_command = true;
-  portEXIT_CRITICAL(&command_lock);
+// The motor module.
+
+static void motor_send() {
+  uint8_t bytes[64];                             // GenericInterface's transmit buffer is 64 bytes
+  uint8_t length = 0;
+  if (motor_com.GetTxBytes(bytes, length)) Serial1.write(bytes, length);
 }
 
-static void enable_imu_reports() {
-  // Rotation vector (absolute orientation, z up) and calibrated gyro, both at the control rate.
-  imu.enableReport(SH2_ROTATION_VECTOR, ROCK_CONTROL_PERIOD_US);
-  imu.enableReport(SH2_GYROSCOPE_CALIBRATED, ROCK_CONTROL_PERIOD_US);
+// Coast, never "0 V" or "0 rad/s": 0 V lets the back-EMF brake the pendulum, 0 rad/s holds it.
+static void motor_coast() {
+  motor.ctrl_coast_.set(motor_com);
+  motor_send();
 }
 
-static void read_imu() {
-  if (imu.wasReset()) enable_imu_reports();
-  sh2_SensorValue_t value;
-  while (imu.getSensorEvent(&value)) {
-    if (value.sensorId == SH2_ROTATION_VECTOR) {
-      // The BNO08x reports (i, j, k, real); rock_core.h takes (w, x, y, z).
-      quat[0] = value.un.rotationVector.real;
-      quat[1] = value.un.rotationVector.i;
-      quat[2] = value.un.rotationVector.j;
-      quat[3] = value.un.rotationVector.k;
-    } else if (value.sensorId == SH2_GYROSCOPE_CALIBRATED) {
-      gyro[0] = value.un.gyroscope.x;
-      gyro[1] = value.un.gyroscope.y;
-      gyro[2] = value.un.gyroscope.z;
+static void motor_volts(float volts) {
+  motor.ctrl_volts_.set(motor_com, volts);
+  motor_send();
+}
+
+// The module coasts by itself when it hears nothing for ROCK_MOTOR_TIMEOUT_S: the guard for a hung
+// or crashed ESP32. The setting is not saved in the module, so it is sent again every second.
+static void motor_set_timeout() {
+  motor.timeout_.set(motor_com, ROCK_MOTOR_TIMEOUT_S);
+  motor_send();
+}
+
+// Velocity first: it is what the velocity loop needs, and it is answered first.
+static void motor_request_observations() {
+  motor.obs_angular_velocity_.get(motor_com);
+  motor.obs_angular_displacement_.get(motor_com);
+  power.volts_.get(motor_com);
+  motor_send();
+}
+
+// Every complete reply goes to its client entry, which then IsFresh(); never waits.
+static void motor_poll() {
+  uint8_t bytes[32];                             // the packet finder holds 64 bytes: feed halves
+  int available;
+  while ((available = Serial1.available()) > 0) {
+    const size_t n = Serial1.readBytes(bytes, available < 32 ? available : 32);
+    motor_com.SetRxBytes(bytes, n);
+    uint8_t* packet;
+    uint8_t length;
+    while (motor_com.PeekPacket(&packet, &length)) {
+      motor.ReadMsg(packet, length);
+      power.ReadMsg(packet, length);
+      motor_com.DropPacket();
     }
   }
 }
 
-static void stop_motor() { motor_serial.set(motor.ctrl_coast_); }
+// Velocity and angle asked at start_us, waited for until ROCK_MOTOR_REPLY_WAIT_US after it at most.
+// True when both came; a missing one keeps its previous value (rock_core's freshness rule decides).
+static bool motor_collect(uint32_t start_us) {
+  bool velocity_in = false, angle_in = false;
+  while (true) {
+    motor_poll();
+    if (motor.obs_angular_velocity_.IsFresh()) {
+      motor_velocity = motor.obs_angular_velocity_.get_reply();
+      velocity_in = true;
+    }
+    if (motor.obs_angular_displacement_.IsFresh()) {
+      motor_angle = motor.obs_angular_displacement_.get_reply();
+      angle_in = true;
+    }
+    if (velocity_in && angle_in) return true;
+    if ((uint32_t)(micros() - start_us) >= ROCK_MOTOR_REPLY_WAIT_US) return false;
+  }
+}
 
-static float run_policy(uint32_t* inference_us) {
+// The IMU.
+
+// One report, the gyro-integrated rotation vector (GIRV), carries orientation and angular velocity
+// from the same instant. The library decodes every report of a transfer into one sh2_SensorValue_t,
+// so two reports (rotation vector + gyro) overwrite each other; one report cannot. The GIRV builds
+// on the game rotation vector (accelerometer + gyro, no magnetometer): the magnetometer sits
+// centimetres from the motor, whose magnets turn with the rotor and whose coils carry amps, so a
+// magnetometer-fused heading would swing with the pendulum. The price is a slowly drifting yaw; the
+// operator steers by eye, so the joystick's "up" turns slowly with it (README, Hardware).
+static void enable_imu_reports() { imu.enableReport(SH2_GYRO_INTEGRATED_RV, ROCK_IMU_PERIOD_US); }
+
+static void read_imu(uint32_t now_ms) {
+  if (imu.wasReset()) enable_imu_reports();      // the BNO085 forgets its reports when it resets
+  sh2_SensorValue_t value;
+  for (int k = 0; k < IMU_MAX_READS; ++k) {
+    // getSensorEvent says "new" for any value whose id is the GIRV's (over I2C that report has no
+    // timestamp, so the library tests the id): clear the id first, or the loop never ends.
+    value.sensorId = 0;
+    if (!imu.getSensorEvent(&value)) break;
+    if (value.sensorId != SH2_GYRO_INTEGRATED_RV) continue;
+    // The BNO08x reports (i, j, k, real); rock_core.h takes (w, x, y, z).
+    quat[0] = value.un.gyroIntegratedRV.real;
+    quat[1] = value.un.gyroIntegratedRV.i;
+    quat[2] = value.un.gyroIntegratedRV.j;
+    quat[3] = value.un.gyroIntegratedRV.k;
+    gyro[0] = value.un.gyroIntegratedRV.angVelX;   // rad/s in the sensor frame = body u, v, w;
+    gyro[1] = value.un.gyroIntegratedRV.angVelY;   // Q10 fixed point: +-32 rad/s, above the
+    gyro[2] = value.un.gyroIntegratedRV.angVelZ;   // observation's clip (24 and 12 rad/s)
+    rock_fresh_mark(&imu_fresh, now_ms);
+  }
+}
+
+// The radio.
+
+static void on_receive(const esp_now_recv_info_t* info, const uint8_t* data, int length) {
+  if (memcmp(info->src_addr, ROCK_STATION_MAC, 6) != 0) return;     // only the paired station
+  RockCommand parsed;
+  if (!rock_parse_command(data, length, &parsed)) return;       // length, magic, version, CRC, mode
+  if (parsed.version == 1) { old_station_heard = true; return; }
+  const uint32_t now_ms = millis();
+  portENTER_CRITICAL(&link_lock);
+  if (rock_link_accept(&radio_link, &parsed, now_ms)) command = parsed;  // right nonce, newer seq
+  portEXIT_CRITICAL(&link_lock);
+}
+
+static uint16_t saturate_u16(uint32_t x) { return (uint16_t)(x > 65535 ? 65535 : x); }
+
+static void send_telemetry(uint8_t mode, uint8_t flags, uint32_t nonce, float action,
+                           uint32_t sense_us, uint32_t loop_us, uint32_t inference_us) {
+  RockTelemetry t = {{'T', 'K'}, ROCK_TELEMETRY_VERSION, mode, flags, nonce, battery.filtered_v,
+                     action, motor_velocity, saturate_u16(sense_us), saturate_u16(loop_us),
+                     saturate_u16(inference_us), (uint16_t)schedule.overruns};
+  esp_now_send(ROCK_STATION_MAC, (const uint8_t*)&t, sizeof(t));
+}
+
+// A broadcast or placeholder pairing would obey anyone in range: the robot refuses to run on one.
+static const char* check_pairing() {
+  if (!rock_mac_is_unicast(ROCK_STATION_MAC))
+    return "ROCK_STATION_MAC is a broadcast, group or zero address: give deploy.py the station's";
+  if (rock_key_is_placeholder(espnow_pmk) || rock_key_is_placeholder(espnow_lmk))
+    return "the ESP-NOW keys are placeholders: generate them with deploy.py (README, Pairing)";
+  return nullptr;
+}
+
+static bool start_radio() {
+  WiFi.mode(WIFI_STA);
+  esp_now_peer_info_t peer = {};
+  memcpy(peer.peer_addr, ROCK_STATION_MAC, 6);
+  memcpy(peer.lmk, espnow_lmk, ROCK_KEY_BYTES);
+  peer.channel = 0;                              // the channel the station interface is on
+  peer.encrypt = true;
+  return esp_now_init() == ESP_OK && esp_now_set_pmk(espnow_pmk) == ESP_OK &&
+         esp_now_add_peer(&peer) == ESP_OK;
+}
+
+// The policy.
+
+// The weights are read once per inference. From flash, through the cache, 214 KB take an estimated
+// 6-7 ms; from internal RAM far less (README, timing budget). So the model is copied there when it
+// fits with room to spare for the WiFi driver's buffers, after the radio has taken its own.
+static const unsigned char* model_in_internal_ram() {
+  const size_t reserve = 64 * 1024;
+  if (heap_caps_get_largest_free_block(MALLOC_CAP_INTERNAL) < g_rock_model_len + reserve)
+    return g_rock_model;
+  void* copy = heap_caps_aligned_alloc(16, g_rock_model_len, MALLOC_CAP_INTERNAL | MALLOC_CAP_8BIT);
+  if (copy == nullptr) return g_rock_model;
+  memcpy(copy, g_rock_model, g_rock_model_len);
+  return (const unsigned char*)copy;
+}
+
+#ifdef ROCK_SELFTEST_COUNT
+static const int8_t selftest_inputs[ROCK_SELFTEST_COUNT][ROCK_OBS_SIZE] = ROCK_SELFTEST_INPUTS;
+static const int8_t selftest_outputs[ROCK_SELFTEST_COUNT] = ROCK_SELFTEST_OUTPUTS;
+#endif
+
+// esp-tflite-micro before 1.3.4 computes a per-channel fully-connected layer wrong without an error
+// (README, Libraries); the host's outputs for a few inputs catch such a build at boot.
+static bool policy_selftest() {
+#ifdef ROCK_SELFTEST_COUNT
+  int8_t got[ROCK_SELFTEST_COUNT];
+  for (int n = 0; n < ROCK_SELFTEST_COUNT; ++n) {
+    memcpy(interpreter->input(0)->data.int8, selftest_inputs[n], ROCK_OBS_SIZE);
+    if (interpreter->Invoke() != kTfLiteOk) return false;
+    got[n] = interpreter->output(0)->data.int8[0];
+  }
+  return rock_selftest_matches(got, selftest_outputs, ROCK_SELFTEST_COUNT, 1);
+#else
+  Serial.println("rock: no self-test vectors in rock_config.h: the model's outputs are unchecked");
+  return true;
+#endif
+}
+
+static void setup_policy() {
+  const unsigned char* model_bytes = model_in_internal_ram();
+  const tflite::Model* model = tflite::GetModel(model_bytes);
+  ROCK_REGISTER_OPS(resolver);
+  static tflite::MicroInterpreter static_interpreter(model, resolver, tensor_arena,
+                                                     ROCK_ARENA_BYTES);
+  interpreter = &static_interpreter;
+  Serial.printf("rock: model %u B in %s\n", g_rock_model_len,
+                model_bytes == g_rock_model ? "flash (inference slower, README)" : "internal RAM");
+  if (interpreter->AllocateTensors() != kTfLiteOk) {
+    Serial.printf("rock: AllocateTensors failed (arena %d B): policy mode coasts\n",
+                  ROCK_ARENA_BYTES);
+    return;                                      // policy_ready stays false
+  }
+  if (!policy_selftest()) {
+    Serial.println("rock: the model's outputs differ from deploy.py's: policy mode coasts");
+    return;
+  }
+  policy_ready = true;
+  Serial.printf("rock: arena %d B used of %d\n", (int)interpreter->arena_used_bytes(),
+                ROCK_ARENA_BYTES);
+}
+
+// Returns false when Invoke fails; the caller then coasts and the policy is not used again.
+static bool run_policy(float* action, uint32_t* inference_us) {
   TfLiteTensor* input = interpreter->input(0);
   for (int k = 0; k < ROCK_OBS_SIZE; ++k)
     input->data.int8[k] = rock_quantize(obs[k], ROCK_INPUT_SCALE, ROCK_INPUT_ZERO_POINT);
   const uint32_t start = micros();
-  if (interpreter->Invoke() != kTfLiteOk) return 0.0f;
+  if (interpreter->Invoke() != kTfLiteOk) return false;
   *inference_us = micros() - start;
-  return rock_dequantize_action(interpreter->output(0)->data.int8[0]);
+  *action = rock_dequantize_action(interpreter->output(0)->data.int8[0]);
+  return true;
 }
 
+// Setup and the control step.
+
 void setup() {
-  Serial.begin(115200);
-  Wire.begin();
-  imu_ok = imu.begin_I2C();
-  if (imu_ok) enable_imu_reports();
+  // The motor first: a reset ESP32 may leave the module driving the last voltage, and imu.begin_I2C
+  // below blocks for about half a second.
   Serial1.begin(115200, SERIAL_8N1, PIN_IQ_RX, PIN_IQ_TX);
-  stop_motor();
-
-  const tflite::Model* model = tflite::GetModel(g_rock_model);
-  ROCK_REGISTER_OPS(resolver);
-  static tflite::MicroInterpreter static_interpreter(model, resolver, tensor_arena, ROCK_ARENA_BYTES);
-  interpreter = &static_interpreter;
-  if (interpreter->AllocateTensors() != kTfLiteOk) Serial.println("rock: tensor arena too small");
-
-  WiFi.mode(WIFI_STA);
-  if (esp_now_init() == ESP_OK) {
-    esp_now_register_recv_cb(on_receive);
-    esp_now_peer_info_t peer = {};
-    memcpy(peer.peer_addr, ROCK_STATION_MAC, 6);
-    peer.channel = 0;
-    peer.encrypt = false;
-    esp_now_add_peer(&peer);
+  motor_coast();
+  motor_set_timeout();
+  Serial.begin(115200);
+  rock_battery_init(&battery);
+  refusal = check_pairing();
+  if (refusal != nullptr) {                      // loop() keeps coasting and says why
+    WiFi.mode(WIFI_STA);                         // for the MAC only: no radio is started
+    return;
   }
-  Serial.printf("rock: robot MAC %s, arena %d B used of %d\n", WiFi.macAddress().c_str(),
-                (int)interpreter->arena_used_bytes(), ROCK_ARENA_BYTES);
+
+  Wire.begin(PIN_IMU_SDA, PIN_IMU_SCL, I2C_HZ);  // begin_I2C's own Wire.begin() keeps this clock
+  Wire.setTimeOut(I2C_TIMEOUT_MS);
+  if (imu.begin_I2C()) enable_imu_reports();
+  else Serial.println("rock: BNO085 not found: the IMU stays stale and the robot does not drive");
+
+  // The nonce is drawn once the radio is on (esp_random is then a true random number), before any
+  // packet can arrive.
+  const bool radio_ok = start_radio();
+  rock_link_start(&radio_link, esp_random());
+  if (!radio_ok || esp_now_register_recv_cb(on_receive) != ESP_OK)
+    Serial.println("rock: ESP-NOW start failed: the link stays lost");
+  setup_policy();
+
+  motor.timeout_.get(motor_com);                 // read back the module's timeout (once, may block)
+  motor_send();
+  const uint32_t asked_ms = millis();
+  while (!motor.timeout_.IsFresh() && millis() - asked_ms < 50) motor_poll();
+  if (motor.timeout_.IsFresh())
+    Serial.printf("rock: motor module timeout %.3f s\n", motor.timeout_.get_reply());
+  else
+    Serial.println("rock: the motor module did not answer: the robot drives only once it does");
+  Serial.printf("rock: robot MAC %s\n", WiFi.macAddress().c_str());
+}
+
+// Coasts, and says why every two seconds, with the MAC that pairing needs.
+static void refuse() {
+  static uint32_t last_said_ms = 0;
+  motor_coast();
+  if (millis() - last_said_ms > 2000) {
+    last_said_ms = millis();
+    Serial.printf("rock: refusing to run: %s (robot MAC %s)\n", refusal, WiFi.macAddress().c_str());
+  }
+  delay(50);
 }
 
 void loop() {
-  static uint32_t next_us = micros();
+  if (refusal != nullptr) { refuse(); return; }
   static uint8_t telemetry_tick = 0;
-  while ((int32_t)(micros() - next_us) < 0) {}
-  const uint32_t loop_start = micros();
-  next_us += ROCK_CONTROL_PERIOD_US;
+  static uint32_t longest_sense_us = 0, longest_loop_us = 0, longest_inference_us = 0;
+  static uint32_t steps_since_timeout_sent = 0;
+  while (!rock_schedule_due(&schedule, micros())) {}
+  const uint32_t start_us = micros();
+  rock_schedule_step(&schedule, start_us);
+  const uint32_t now_ms = millis();
 
+  // Sense: ask the module, read the IMU while it answers, then collect its replies.
+  motor_poll();                                  // last step's battery reply, which comes late
+  const bool battery_in = power.volts_.IsFresh();
+  rock_battery_update(&battery, battery_in, battery_in ? power.volts_.get_reply() : 0.0f, now_ms);
+  motor_request_observations();
+  read_imu(now_ms);
+  if (motor_collect(start_us)) rock_fresh_mark(&motor_fresh, now_ms);
+  const uint32_t sense_us = micros() - start_us;
+  if (++steps_since_timeout_sent >= 1000 / ROCK_CONTROL_PERIOD_MS) {
+    steps_since_timeout_sent = 0;
+    motor_set_timeout();
+  }
+
+  // The station's command; a lost link gets a new nonce, so nothing from before the loss counts.
+  const uint32_t random_nonce = esp_random();
   RockCommand current;
-  uint32_t command_ms;
-  bool heard;
-  portENTER_CRITICAL(&command_lock);
+  portENTER_CRITICAL(&link_lock);
+  const uint32_t link_ms = millis();
+  rock_link_renew_if_lost(&radio_link, link_ms, random_nonce);
+  const bool link_alive = rock_link_alive(&radio_link, link_ms);
+  const uint32_t nonce = radio_link.nonce;
   current = command;
-  command_ms = last_command_ms;
-  heard = have_command;
-  portEXIT_CRITICAL(&command_lock);
+  portEXIT_CRITICAL(&link_lock);
 
-  read_imu();
-  float angle = 0.0f, velocity = 0.0f, battery = 0.0f;
-  const bool motor_ok = motor_serial.get(motor.obs_angular_displacement_, angle) &&
-                        motor_serial.get(motor.obs_angular_velocity_, velocity);
-  motor_serial.get(power.volts_, battery);
+  const RockInputs inputs = {current.mode, link_alive,
+                             rock_is_fresh(&imu_fresh, now_ms, ROCK_IMU_STALE_MS),
+                             rock_is_fresh(&motor_fresh, now_ms, ROCK_MOTOR_STALE_MS),
+                             policy_ready};
+  const RockDecision decision =
+      rock_decide(&inputs, &battery, &jump_state, motor_angle, motor_velocity, now_ms);
+  const uint8_t mode = decision.mode;
+  uint8_t flags = decision.flags;
+  if (mode != last_mode) { projection.has_previous = false; last_mode = mode; }
 
-  uint8_t flags = 0;
-  const bool timed_out = !heard || (uint32_t)(millis() - command_ms) > ROCK_RADIO_TIMEOUT_MS;
-  if (timed_out) flags |= 1;
-  if (battery < ROCK_BATTERY_CUTOFF_V) flags |= 2;
-  if (!imu_ok) flags |= 8;
-
+  // The observation every step, stopped or not, so that the history is continuous.
   RockState state = {last_action, {current.direction[0], current.direction[1]},
-                     {quat[0], quat[1], quat[2], quat[3]}, {gyro[0], gyro[1], gyro[2]}, angle, velocity};
+                     {quat[0], quat[1], quat[2], quat[3]}, {gyro[0], gyro[1], gyro[2]}, motor_angle,
+                     motor_velocity};
   float frame[ROCK_OBS_FRAME];
   rock_observation_frame(&state, frame);
   if (history_empty) rock_fill_history(obs, frame); else rock_push_frame(obs, frame);
   history_empty = false;
 
-  uint8_t mode = current.mode;
-  if (timed_out || (flags & 2) || (flags & 8) || !motor_ok) mode = ROCK_MODE_STOP;   // watchdog and cutoff
-  if (mode != last_mode) { projection.has_previous = false; last_mode = mode; }
-
-  float action = 0.0f;
+  // Act: coast unless a driving mode produced a voltage.
+  float action = 0.0f, volts = 0.0f;
+  bool coast = true;
   uint32_t inference_us = 0;
-  bool jump_coast = true;
-  const float jump_volts = rock_jump_volts(&jump_state, mode == ROCK_MODE_JUMP, angle, velocity, millis(), &jump_coast);
   if (mode == ROCK_MODE_POLICY) {
-    action = run_policy(&inference_us);
+    if (run_policy(&action, &inference_us)) {
+      volts = rock_velocity_loop_volts(action, motor_velocity);
+      coast = false;
+    } else {
+      policy_ready = false;                      // a failed Invoke: coast, and say so from now on
+      flags |= ROCK_FLAG_POLICY_FAILED;
+      action = 0.0f;
+      Serial.println("rock: Invoke failed: policy mode coasts until reboot");
+    }
   } else if (mode == ROCK_MODE_PROJECTION) {
     action = rock_projection_action(&projection, frame, ROCK_CONTROL_PERIOD_US * 1e-6f);
+    volts = rock_velocity_loop_volts(action, motor_velocity);
+    coast = false;
+  } else if (mode == ROCK_MODE_JUMP && !decision.jump_coast) {
+    volts = rock_clip(decision.jump_volts, -ROCK_VOLTAGE_LIMIT_V, ROCK_VOLTAGE_LIMIT_V);
+    coast = false;
   }
-  if (mode == ROCK_MODE_POLICY || mode == ROCK_MODE_PROJECTION) {
-    motor_serial.set(motor.ctrl_volts_, rock_velocity_loop_volts(action, velocity));
-  } else if (mode == ROCK_MODE_JUMP && !jump_coast) {
-    motor_serial.set(motor.ctrl_volts_, rock_clip(jump_volts, -ROCK_VOLTAGE_LIMIT_V, ROCK_VOLTAGE_LIMIT_V));
-    flags |= 4;                                       // jumping
-  } else {
-    stop_motor();
-    action = 0.0f;
-  }
+  if (coast) motor_coast(); else motor_volts(volts);
   last_action = action;
 
-  if (++telemetry_tick >= 8) {       // about 10 Hz back to the station
+  // Report, about 10 Hz, the longest times since the last report: sensing (until the module's
+  // replies were in), the whole step up to the motor command, and inference.
+  const uint32_t loop_us = micros() - start_us;
+  if (sense_us > longest_sense_us) longest_sense_us = sense_us;
+  if (loop_us > longest_loop_us) longest_loop_us = loop_us;
+  if (inference_us > longest_inference_us) longest_inference_us = inference_us;
+  if (++telemetry_tick >= 8) {
     telemetry_tick = 0;
-    const uint32_t loop_us = micros() - loop_start;
-    RockTelemetry t = {{'T', 'K'}, mode, flags, battery, action, velocity,
-                       (uint16_t)(loop_us > 65535 ? 65535 : loop_us), (uint16_t)(inference_us > 65535 ? 65535 : inference_us)};
-    esp_now_send(ROCK_STATION_MAC, (const uint8_t*)&t, sizeof(t));
+    send_telemetry(mode, flags, nonce, action, longest_sense_us, longest_loop_us,
+                   longest_inference_us);
+    longest_sense_us = longest_loop_us = longest_inference_us = 0;
+    if (old_station_heard) {
+      old_station_heard = false;
+      Serial.println("rock: the station sends packet version 1 (no nonce): reflash station.ino");
+    }
   }
 }

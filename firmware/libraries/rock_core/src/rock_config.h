@@ -21,7 +21,6 @@
 #define ROCK_OBS_COS_MOTOR_ANGLE 12
 #define ROCK_OBS_SIN_PROJECTION_ANGLE 13
 #define ROCK_OBS_COS_PROJECTION_ANGLE 14
-static const float ROCK_OBS_SCALE[ROCK_OBS_FRAME] = {1.0f, 1.0f, 1.0f, 1.0f, 1.0f, 1.0f, 1.0f, 0.041666666666666664f, 0.08333333333333333f, 0.08333333333333333f, 0.02666666666666667f, 1.0f, 1.0f, 1.0f, 1.0f};
 
 // Quantisation, read from the model's input and output tensors.
 #define ROCK_INPUT_SCALE 0.007843137718737125f
@@ -29,13 +28,17 @@ static const float ROCK_OBS_SCALE[ROCK_OBS_FRAME] = {1.0f, 1.0f, 1.0f, 1.0f, 1.0
 #define ROCK_OUTPUT_SCALE 0.007843137718737125f
 #define ROCK_OUTPUT_ZERO_POINT -1
 
-// Ops the model uses (FULLY_CONNECTED) and the arena: host measurement 9664 B x 1.25.
+// Ops (FULLY_CONNECTED) and the arena: host measurement 9664 B x 1.25.
 #define ROCK_MODEL_OP_COUNT 1
-#define ROCK_REGISTER_OPS(resolver) \
-  (resolver).AddFullyConnected();
+#define ROCK_REGISTER_OPS(resolver) (resolver).AddFullyConnected();
 #define ROCK_ARENA_BYTES 12080
 
-// Action and motor model (rock.RockParams).
+// Boot self-test: deploy.selftest_inputs through the host's TFLM (+-1 allowed).
+#define ROCK_SELFTEST_COUNT 4
+#define ROCK_SELFTEST_INPUTS {{-1, 81, 125, 109, 42, -46, -112, -126, -81, 1, 83, 125, 108, 40, -48, -113, -126, -80, 3, 84, 125, 107, 38, -50, -114, -125, -78, 5, 86, 126, 106, 36, -52, -115, -125, -76, 8, 88, 126, 104, 34, -54, -116, -124, -75}, {106, 85, -79, -114, 39, 125, 2, -126, -47, 109, 82, -82, -112, 43, 124, -2, -127, -43, 111, 79, -86, -109, 47, 124, -6, -127, -39, 113, 75, -89, -107, 51, 123, -11, -128, -34, 115, 72, -92, -105, 55, 122, -15, -128, -30}, {115, -105, -12, 114, -107, -9, 113, -108, -7, 112, -109, -5, 111, -110, -3, 110, -111, -1, 109, -112, 1, 108, -113, 3, 107, -114, 6, 106, -115, 8, 104, -116, 10, 103, -117, 12, 102, -118, 14, 101, -119, 16, 99, -120, 18}, {17, -60, 93, -118, 126, -124, 103, -74, 33, 8, -53, 87, -115, 125, -126, 107, -81, 41, 0, -45, 80, -110, 124, -127, 112, -87, 49, -9, -36, 73, -106, 122, -128, 115, -93, 57, -17, -28, 66, -101, 120, -128, 119, -99, 64}}
+#define ROCK_SELFTEST_OUTPUTS {31, 34, -125, -63}
+
+// Action and motor model (rock.RockParams), the projection controller.
 #define ROCK_ACTION_SCALE_RAD_S 21.0f
 #define ROCK_CONTROL_PERIOD_US 12000
 #define ROCK_VELOCITY_GAIN_V_PER_RAD_S 2.0f
@@ -48,7 +51,8 @@ static const float ROCK_OBS_SCALE[ROCK_OBS_FRAME] = {1.0f, 1.0f, 1.0f, 1.0f, 1.0
 #define ROCK_JUMP_SPIN_MS 360
 #define ROCK_JUMP_START_ANGLE_RAD 3.141592653589793f
 
-// Safety and radio.
+// Safety and radio (the keys are in rock_secrets.h, kept out of git).
 #define ROCK_RADIO_TIMEOUT_MS 300
 #define ROCK_BATTERY_CUTOFF_V 20.0f
+static const float ROCK_OBS_SCALE[ROCK_OBS_FRAME] = {1.0f, 1.0f, 1.0f, 1.0f, 1.0f, 1.0f, 1.0f, 0.041666666666666664f, 0.08333333333333333f, 0.08333333333333333f, 0.02666666666666667f, 1.0f, 1.0f, 1.0f, 1.0f};
 static const uint8_t ROCK_STATION_MAC[6] = {0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF};
