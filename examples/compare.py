@@ -82,30 +82,31 @@ def evaluate_tracking(controller, episodes: int = 10, seed: int = 50_001, terrai
     }
 
 
-def rectangle_summary(controller, seeds, terrain="flat") -> dict:
-    runs = [rectangle.run(controller, terrain=terrain, seed=s, plot=False) for s in seeds]
+def rectangle_summary(controller, seeds, terrain="flat", operator="tape") -> dict:
+    """Laps on the given seeds: completed, mean time of the completed ones, mean cross-track RMS
+    (the whole lap and the straights alone), and the runs."""
+    runs = [rectangle.run(controller, terrain=terrain, seed=s, plot=False, operator=operator)
+            for s in seeds]
     for r in runs:
         r.pop("path"), r.pop("cross_track_m")
     done = [r for r in runs if r["completed"]]
-    return {
-        "completed": f"{len(done)}/{len(runs)}",
-        "mean_time_s": round(float(np.mean([r["time_s"] for r in done])), 1) if done else None,
-        "mean_cross_track_rms_m": round(float(np.mean([r["cross_track_rms_m"] for r in runs])), 3),
-        "mean_cross_track_rms_straights_m": round(
-            float(np.nanmean([r["cross_track_rms_straights_m"] for r in runs])), 3
-        ),
-        "runs": runs,
-    }
+    straights = [r["cross_track_rms_straights_m"] for r in runs]
+    return {"completed": f"{len(done)}/{len(runs)}",
+            "mean_time_s": round(float(np.mean([r["time_s"] for r in done])), 1) if done else None,
+            "mean_cross_track_rms_m": round(float(np.mean([r["cross_track_rms_m"]
+                                                           for r in runs])), 3),
+            "mean_cross_track_rms_straights_m": round(float(np.nanmean(straights)), 3),
+            "runs": runs}
 
 
 def evaluate(name, make_controller, episodes, seeds, first_seed=50_001) -> tuple:
-    """One controller's tracking score and rectangle runs; make_controller() builds it (in a
-    worker process)."""
+    """One controller's tracking score and rectangle laps with both operators; make_controller()
+    builds it (in a worker process)."""
     controller = make_controller()
-    score = evaluate_tracking(
-        controller, episodes=episodes, seed=first_seed, terrain="rough", randomize=True
-    )
-    return name, {**score, "rectangle": rectangle_summary(controller, seeds)}
+    score = evaluate_tracking(controller, episodes=episodes, seed=first_seed, terrain="rough",
+                              randomize=True)
+    laps = {op: rectangle_summary(controller, seeds, operator=op) for op in ("tape", "corners")}
+    return name, {**score, "rectangle": laps}
 
 
 def paired_difference(results, name, baseline="projection") -> dict:
@@ -140,35 +141,26 @@ def run(controllers=None, episodes=20, seeds=range(5), jobs=1, first_seed=50_001
     processes).
     Tracking episodes use seeds first_seed .. first_seed + episodes - 1; the rectangle, seeds."""
     controllers = controllers or shipped_controllers()
-    tasks = [(name, make, episodes, list(seeds), first_seed) for name, make in controllers.items()]
+    seeds = list(seeds)
+    tasks = [(name, make, episodes, seeds, first_seed) for name, make in controllers.items()]
     if jobs > 1:
         with multiprocessing.get_context("spawn").Pool(jobs) as pool:
             results = dict(pool.starmap(evaluate, tasks))
     else:
         results = dict(evaluate(*task) for task in tasks)
-    print(
-        f"| controller | v.d rough+DR (m/s), {episodes} episodes from seed {first_seed} | "
-        "heading error (deg) | "
-        "within 30 deg | rectangle completed | mean time (s) | mean cross-track RMS (m) |"
-    )
-    print("|---|---|---|---|---|---|---|")
+    print(f"| controller | v.d rough+DR (m/s), {episodes} episodes from seed {first_seed} | "
+          "heading error (deg) | within 30 deg |\n|---|---|---|---|")
     for name, r in results.items():
-        c = r["rectangle"]
-        print(
-            f"| {name} | {r['velocity_along_m_s']:.3f} +- "
-            f"{r['velocity_along_standard_error']:.3f} | "
-            f"{r['heading_error_deg']:.1f} | {r['within_30deg']:.2f} | "
-            f"{c['completed']} | {c['mean_time_s']} | {c['mean_cross_track_rms_m']} |"
-        )
-    straights = (
-        f"{name} {r['rectangle']['mean_cross_track_rms_straights_m']} m"
-        for name, r in results.items()
-    )
-    print(
-        "rectangle cross-track RMS on the straights (farther than "
-        f"{rectangle.CORNER_ZONE_M} m from every corner): "
-        + ", ".join(straights)
-    )
+        print(f"| {name} | {r['velocity_along_m_s']:.3f} +- "
+              f"{r['velocity_along_standard_error']:.3f} | {r['heading_error_deg']:.1f} | "
+              f"{r['within_30deg']:.2f} |")
+    print(f"\n| controller | operator | rectangle completed (seeds {seeds[0]}-{seeds[-1]}) | "
+          "mean time (s) | cross-track RMS (m) | on the straights (m) |\n|---|---|---|---|---|---|")
+    for name, r in results.items():
+        for operator, c in r["rectangle"].items():
+            print(f"| {name} | {operator} | {c['completed']} | {c['mean_time_s']} | "
+                  f"{c['mean_cross_track_rms_m']} | {c['mean_cross_track_rms_straights_m']} |")
+    print(f"(straights: path points farther than {rectangle.CORNER_ZONE_M} m from every corner)")
     for name in results:
         if name != "projection" and "projection" in results:
             d = paired_difference(results, name)

@@ -2,20 +2,30 @@
 
     python examples/rectangle.py                          # projection controller, flat ground
     python examples/rectangle.py policy --terrain rough   # the shipped policy, rough terrain
+    python examples/rectangle.py --operator corners       # the operator who aims at the corners
 
-The operator model does what the person with the joystick did: it commands the direction from the
-robot toward the next corner, and moves on to the corner after it once the robot is within 0.2 m.
+Two operators, each a model of the person with the joystick:
+  * "tape" (default): follows the tape as a person does, commanding the direction to a spot
+    lookahead_m further along the tape than the point of the tape nearest the robot;
+  * "corners": commands the direction from the robot to the next corner, and moves on to the
+    corner after it once the robot is within 0.2 m.
+The lap is complete when the robot is back at the start corner, having gone round.
 """
 import numpy as np
 
 import examples
 import rock
 
-# 3 m x 2 m, centred on the terrain
+# 3 m x 2 m, centred on the terrain, driven counter-clockwise from the first corner
 CORNERS = np.array([[-1.5, -1.0], [1.5, -1.0], [1.5, 1.0], [-1.5, 1.0]])
 SWITCH_RADIUS_M = 0.2
+LOOKAHEAD_M = 0.4
+"""How far ahead along the tape the tape-following operator aims: a person walking beside."""
 # path points this close to a corner count as turning, the rest as the straights
 CORNER_ZONE_M = 0.5
+EDGES = np.roll(CORNERS, -1, axis=0) - CORNERS                                      # (4, 2)
+EDGE_START_M = np.concatenate([[0.0], np.cumsum(np.linalg.norm(EDGES, axis=1))])   # (5,)
+PERIMETER_M = EDGE_START_M[-1]
 
 
 def cross_track_m(points, corners=CORNERS) -> np.ndarray:
@@ -33,6 +43,22 @@ def on_straights(points, corners=CORNERS, zone_m=CORNER_ZONE_M) -> np.ndarray:
     return np.min(np.linalg.norm(points[:, None, :] - corners[None], axis=2), axis=1) > zone_m
 
 
+def tape_point(s_m) -> np.ndarray:
+    """The point of the tape at arc length s_m from the first corner (wrapping round)."""
+    s = float(s_m) % PERIMETER_M
+    k = min(int(np.searchsorted(EDGE_START_M, s, side="right")) - 1, 3)
+    return CORNERS[k] + EDGES[k] * (s - EDGE_START_M[k]) / np.linalg.norm(EDGES[k])
+
+
+def tape_progress(point, previous_m, window_m=(-0.5, 1.0), step_m=0.01) -> float:
+    """Arc length (unwrapped, never decreasing) of the tape point nearest `point`, searched in a
+    window round the previous progress, so that the operator never jumps across the rectangle."""
+    candidates = previous_m + np.arange(window_m[0], window_m[1], step_m)
+    nearest = np.array([tape_point(s) for s in candidates])
+    best = candidates[int(np.argmin(np.linalg.norm(nearest - point, axis=1)))]
+    return max(previous_m, float(best))
+
+
 def make_controller(controller):
     if callable(controller):
         return controller
@@ -44,38 +70,41 @@ def make_controller(controller):
     if controller == "int8":
         import deploy
         return deploy.Int8Policy(deploy.SHIPPED_MODEL)
-    raise ValueError(
-        f"controller={controller!r} must be 'projection', 'policy', 'int8' or a callable "
-        "obs -> action"
-    )
+    raise ValueError(f"controller={controller!r} must be 'projection', 'policy', 'int8' or a "
+                     "callable obs -> action")
 
 
 def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s=300.0,
-        out_dir=None, randomize=False) -> dict:
+        out_dir=None, randomize=False, operator="tape", lookahead_m=LOOKAHEAD_M) -> dict:
     """One lap. Returns its figures, the path (N, 2), the cross-track error along it and (plot) the
     figure and its file."""
+    if operator not in ("tape", "corners"):
+        raise ValueError(f"operator={operator!r} must be 'tape' or 'corners'")
     name = controller if isinstance(controller, str) else type(controller).__name__
     controller = make_controller(controller)
-    env = rock.RockEnv(
-        terrain=terrain, randomize=randomize, coast_steps=0, command_period_s=None, max_lean_deg=0.0
-    )
+    env = rock.RockEnv(terrain=terrain, randomize=randomize, coast_steps=0, command_period_s=None,
+                       max_lean_deg=0.0, episode_s=time_limit_s)
     try:
-        obs, info = env.reset(
-            seed=seed, options={"position": CORNERS[0], "yaw": 0.0, "command": (1.0, 0.0)}
-        )
+        obs, info = env.reset(seed=seed, options={"position": CORNERS[0], "yaw": 0.0,
+                                                  "command": (1.0, 0.0)})
         if hasattr(controller, "reset"):
             controller.reset()
-        target, path, completed = 1, [info["position"][:2]], False
-        steps = int(round(time_limit_s / env.params.control_period_s))
-        for step in range(steps):
+        target, progress, path, completed = 1, 0.0, [info["position"][:2]], False
+        truncated = False
+        while not truncated:
             position = info["position"][:2]
-            if np.linalg.norm(CORNERS[target % 4] - position) < SWITCH_RADIUS_M:
-                if target == 4:
-                    completed = True
-                    break
-                target += 1
-            env.set_command(CORNERS[target % 4] - position)
-            obs, _, terminated, _, info = env.step(controller(obs))
+            if operator == "tape":
+                progress = tape_progress(position, progress)
+                completed = bool(progress >= PERIMETER_M - SWITCH_RADIUS_M)
+                aim = tape_point(progress + lookahead_m)
+            else:
+                if np.linalg.norm(CORNERS[target % 4] - position) < SWITCH_RADIUS_M:
+                    completed, target = target == 4, target + 1
+                aim = CORNERS[target % 4]
+            if completed:
+                break
+            env.set_command(aim - position)
+            obs, _, terminated, truncated, info = env.step(controller(obs))
             path.append(info["position"][:2])
             if terminated:
                 break
@@ -85,60 +114,51 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
     path = np.array(path)
     errors = cross_track_m(path)
     straight = errors[on_straights(path)]
-    perimeter = 2 * (3.0 + 2.0)
-    result = {
-        "controller": name,
-        "terrain": terrain,
-        "completed": completed,
-        "time_s": round(time_s, 2),
-        "mean_speed_m_s": round(perimeter / time_s, 4) if completed else 0.0,
-        "path_length_m": round(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), 3),
-        "corners_reached": target - 1 + completed,
-        "cross_track_rms_m": round(float(np.sqrt(np.mean(errors**2))), 4),
-        "cross_track_max_m": round(float(errors.max()), 4),
-        "cross_track_rms_straights_m": (  # nan if the path never left the corners
-            round(float(np.sqrt(np.mean(straight**2))), 4) if len(straight) else float("nan")
-        ),
-    }
+    reached = int(progress // (PERIMETER_M / 4)) if operator == "tape" else target - 1
+    result = {"controller": name, "terrain": terrain, "operator": operator, "completed": completed,
+              "time_s": round(time_s, 2),
+              "mean_speed_m_s": round(float(PERIMETER_M / time_s), 4) if completed else 0.0,
+              "path_length_m": round(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), 3),
+              "corners_reached": 4 if completed else min(reached, 3),
+              "cross_track_rms_m": round(float(np.sqrt(np.mean(errors ** 2))), 4),
+              "cross_track_max_m": round(float(errors.max()), 4),
+              # nan if the path never left the corners
+              "cross_track_rms_straights_m": round(float(np.sqrt(np.mean(straight ** 2))), 4)
+              if len(straight) else float("nan")}
     print(result)
     result["path"], result["cross_track_m"] = path, errors
     if plot:
         import matplotlib.pyplot as plt
         fig, ax = plt.subplots(figsize=(6, 4.5))
         closed = np.vstack([CORNERS, CORNERS[:1]])
-        ax.plot(
-            closed[:, 0], closed[:, 1], color="tab:blue", lw=6, alpha=0.4, label="target (tape)"
-        )
+        ax.plot(closed[:, 0], closed[:, 1], color="tab:blue", lw=6, alpha=0.4,
+                label="target (tape)")
         ax.plot(path[:, 0], path[:, 1], color="goldenrod", lw=1.5, label="robot path")
         ax.plot(*path[0], "ko", label="start")
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-        status = (
-            f"{result['time_s']:.1f} s, {result['mean_speed_m_s']:.2f} m/s"
-            if completed
-            else "not completed"
-        )
-        ax.set_title(
-            f"{name}, {terrain}: {status}, cross-track RMS {result['cross_track_rms_m']:.2f} m"
-        )
+        status = (f"{result['time_s']:.1f} s, {result['mean_speed_m_s']:.2f} m/s" if completed
+                  else f"not completed, {result['corners_reached']} of 4 corners")
+        ax.set_title(f"{name}, {terrain}, {operator} operator: {status}\ncross-track RMS "
+                     f"{result['cross_track_rms_m']:.2f} m, max "
+                     f"{result['cross_track_max_m']:.2f} m")
         ax.legend(loc="upper right", fontsize=8)
         result["figure"] = fig
-        result["plot"] = examples.save(fig, out_dir, "rectangle", f"rectangle_{name}_{terrain}.png")
+        result["plot"] = examples.save(fig, out_dir, "rectangle",
+                                       f"rectangle_{name}_{terrain}.png")
     return result
 
 
 if __name__ == "__main__":
     parser = examples.cli(__doc__)
-    parser.add_argument(
-        "controller", nargs="?", default="projection", choices=["projection", "policy", "int8"]
-    )
+    parser.add_argument("controller", nargs="?", default="projection",
+                        choices=["projection", "policy", "int8"])
     parser.add_argument("--terrain", default="flat", choices=["flat", "rough"])
+    parser.add_argument("--operator", default="tape", choices=["tape", "corners"])
+    parser.add_argument("--lookahead", type=float, default=LOOKAHEAD_M,
+                        help=f"the tape operator's lookahead, m (default {LOOKAHEAD_M})")
     args = parser.parse_args()
     examples.script_backend()
-    run(
-        args.controller,
-        args.terrain,
-        seed=args.seed,
-        out_dir=examples.DOCS if args.docs else args.out_dir,
-    )
+    run(args.controller, args.terrain, seed=args.seed, operator=args.operator,
+        lookahead_m=args.lookahead, out_dir=examples.DOCS if args.docs else args.out_dir)

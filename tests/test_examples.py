@@ -57,7 +57,8 @@ def test_smoke_compare():
     results = compare.run(
         {"projection": rock.ProjectionController}, episodes=1, seeds=[0], first_seed=70_001
     )
-    assert results["projection"]["rectangle"]["completed"] in ("0/1", "1/1")
+    assert results["projection"]["rectangle"]["tape"]["completed"] in ("0/1", "1/1")
+    assert results["projection"]["rectangle"]["corners"]["completed"] in ("0/1", "1/1")
     # first_seed reaches it
     alone = compare.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=70_001)
     assert (
@@ -121,3 +122,23 @@ def test_every_example_script_has_help(script):
     path = os.path.join(os.path.dirname(__file__), "..", "examples", f"{script}.py")
     out = subprocess.run([sys.executable, path, "--help"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and "usage" in out.stdout, out.stderr[-500:]
+
+
+def test_tape_points_and_progress_by_hand():
+    from examples import rectangle
+    assert rectangle.PERIMETER_M == 10.0
+    assert np.allclose(rectangle.tape_point(0.0), [-1.5, -1.0])
+    assert np.allclose(rectangle.tape_point(3.5), [1.5, -0.5])         # 0.5 m up the second edge
+    assert np.allclose(rectangle.tape_point(10.4), [-1.1, -1.0])       # wraps round
+    # a point 0.3 m inside the first edge's middle projects to its middle, not behind
+    assert rectangle.tape_progress(np.array([0.0, -0.7]), 1.2) == pytest.approx(1.5, abs=0.01)
+    assert rectangle.tape_progress(np.array([-1.5, -1.0]), 1.2) == 1.2  # never goes back
+
+
+def test_rectangle_with_both_operators_completes_on_flat_ground():
+    from examples import rectangle
+    for operator in ("tape", "corners"):
+        lap = rectangle.run("projection", seed=0, plot=False, operator=operator)
+        assert lap["completed"] and lap["corners_reached"] == 4 and lap["operator"] == operator
+    with pytest.raises(ValueError, match="operator"):
+        rectangle.run(operator="people")
