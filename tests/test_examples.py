@@ -114,13 +114,15 @@ def test_learning_curve_reads_a_training_log(tmp_path):
 
 
 @pytest.mark.parametrize("script", ["rectangle", "compare", "jump", "snapshots", "shell_gallery",
+                                    "seed_study",
                                     "shell_sweep", "projection_demo", "teleop", "benchmark",
                                     "print_shell", "learning_curve"])
 def test_every_example_script_has_help(script):
     import subprocess
     import sys
     path = os.path.join(os.path.dirname(__file__), "..", "examples", f"{script}.py")
-    out = subprocess.run([sys.executable, path, "--help"], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, path, "--help"], capture_output=True, text=True,
+                         timeout=120)
     assert out.returncode == 0 and "usage" in out.stdout, out.stderr[-500:]
 
 
@@ -142,3 +144,14 @@ def test_rectangle_with_both_operators_completes_on_flat_ground():
         assert lap["completed"] and lap["corners_reached"] == 4 and lap["operator"] == operator
     with pytest.raises(ValueError, match="operator"):
         rectangle.run(operator="people")
+
+
+def test_seed_study_trains_scores_and_tabulates(tmp_path):
+    from examples import seed_study
+    flags = ["--total-steps", "64", "--num-envs", "4", "--steps-per-env", "16"]
+    study = seed_study.run(flags, seeds=[0], episodes=1, rectangle_seeds=[0], jobs=1,
+                           out_dir=str(tmp_path))
+    row = study["rows"][0]
+    assert row["steps"] == 64 and set(row["policy_laps"]) == {"tape", "corners"}
+    assert study["table"].count("\n| 0 | 64 |") == 1
+    assert open(tmp_path / "table.md").read().strip() == study["table"]
