@@ -155,3 +155,13 @@ def test_seed_study_trains_scores_and_tabulates(tmp_path):
     assert row["steps"] == 64 and set(row["policy_laps"]) == {"tape", "corners"}
     assert study["table"].count("\n| 0 | 64 |") == 1
     assert open(tmp_path / "table.md").read().strip() == study["table"]
+
+
+def test_course_runs_end_to_end_in_its_small_version():
+    import subprocess
+    import sys
+    path = os.path.join(os.path.dirname(__file__), "..", "examples", "course.py")
+    out = subprocess.run([sys.executable, path], capture_output=True, text=True, timeout=600,
+                         env={**os.environ, "ROCK_COURSE_SMALL": "1"})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "rectangle: completed True" in out.stdout and "firmware files:" in out.stdout
