@@ -143,7 +143,7 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
         ax.set_title(f"{name}, {terrain}, {operator} operator: {status}\ncross-track RMS "
                      f"{result['cross_track_rms_m']:.2f} m, max "
                      f"{result['cross_track_max_m']:.2f} m")
-        ax.legend(loc="upper right", fontsize=8)
+        ax.legend(loc="center", fontsize=8)                  # inside the tape, off the path
         result["figure"] = fig
         result["plot"] = examples.save(fig, out_dir, "rectangle",
                                        f"rectangle_{name}_{terrain}.png")
