@@ -272,13 +272,14 @@ class VecRock:
         context = mp.get_context("spawn")
         self.shares = np.array_split(np.arange(config.num_envs), config.num_workers)
         self.pipes, self.processes = [], []
+        from train import _worker as worker     # by its module's name, even under python train.py
         main = sys.modules["__main__"]
         hidden = {k: main.__dict__.pop(k) for k in ("__file__", "__spec__") if k in main.__dict__}
         main.__spec__ = None
         try:        # the workers need nothing of __main__: a script of notebook cells with no
             for share in self.shares:       # `if __name__ == "__main__"` is not run again in each
                 parent, child = context.Pipe()
-                process = context.Process(target=_worker, args=(child, [specs[i] for i in share]),
+                process = context.Process(target=worker, args=(child, [specs[i] for i in share]),
                                           daemon=True)
                 process.start()
                 self.pipes.append(parent)

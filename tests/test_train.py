@@ -182,3 +182,22 @@ def test_help_shows_each_field_docstring():
     docs = train.field_docs(train.TrainConfig)
     assert docs["gae_lambda"].startswith("GAE lambda")
     assert len(docs) == len(train.TrainConfig.__dataclass_fields__)
+
+
+def test_the_command_line_trains_and_resumes(tmp_path):
+    import subprocess
+    import sys
+    script = os.path.join(os.path.dirname(__file__), "..", "train.py")
+    run_dir = str(tmp_path / "cli")
+    flags = ["--total-steps", "64", "--num-envs", "4", "--steps-per-env", "16", "--run-dir", run_dir]
+    first = subprocess.run([sys.executable, script, *flags], capture_output=True, text=True,
+                           timeout=300)
+    assert first.returncode == 0, first.stderr[-2000:]
+    again = subprocess.run([sys.executable, script, "--resume", f"{run_dir}/checkpoint.pt",
+                            "--total-steps", "128"], capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    rows = list(csv.DictReader(open(os.path.join(run_dir, "log.csv"))))
+    assert [int(r["iteration"]) for r in rows] == [1, 2]
+    clash = subprocess.run([sys.executable, script, "--resume", f"{run_dir}/checkpoint.pt",
+                            "--num-envs", "8"], capture_output=True, text=True, timeout=300)
+    assert clash.returncode != 0 and "num_envs" in clash.stderr
