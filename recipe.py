@@ -111,6 +111,9 @@ class Recipe(train.Extension):
     """The teacher recipe as a train.Extension."""
 
     def __init__(self, config: RecipeConfig, train_config: train.TrainConfig):
+        if config.warm_start_steps >= train_config.total_steps:
+            raise ValueError(f"RecipeConfig.warm_start_steps = {config.warm_start_steps} leaves no "
+                             f"PPO iteration in total_steps = {train_config.total_steps}")
         self.config, self.value_coef = config, train_config.value_coef
         terrains = train_config.terrains.split(",")              # as train.VecRock deals them out
         robots = [terrains[i % len(terrains)] for i in range(train_config.num_envs)]

@@ -272,6 +272,8 @@ class RockEnv(gymnasium.Env):
             # PyBullet's GUI would end the whole process without a reachable display.
             raise RuntimeError(f"render_mode='human' needs a display (DISPLAY="
                                f"{os.environ.get('DISPLAY')!r} is not reachable); use 'rgb_array'")
+        if not _display_available():      # so that check_env does not try the GUI headless
+            self.metadata = {**self.metadata, "render_modes": ["rgb_array"]}
         self.params = params or RockParams()
         self.task = replace(task or TaskConfig(), **task_kw)
         self.substeps = self.params.substeps()

@@ -98,6 +98,10 @@ class TrainConfig:
     """A checkpoint to continue from: its own settings are used, only total_steps may change."""
 
     def __post_init__(self):
+        if self.num_envs * self.steps_per_env < 2 * self.minibatches:
+            raise ValueError(f"num_envs x steps_per_env = {self.num_envs * self.steps_per_env} "
+                             f"samples cannot fill {self.minibatches} minibatches of at least 2 "
+                             "(advantages are normalised per batch); use more robots or steps")
         shell.check_ranges(self, {
             "total_steps": (1, 1e9), "num_envs": (1, 4096), "num_workers": (1, self.num_envs),
             "steps_per_env": (1, 4096), "learning_rate": (1e-7, 1.0), "desired_kl": (0.0, 1.0),

@@ -132,3 +132,9 @@ def test_the_recipe_resumes_with_its_own_settings_and_refuses_others(tmp_path):
         train.train(longer)                                   # plain PPO on a recipe's checkpoint
     resumed = train.train(longer, recipe.Recipe(settings, longer))
     assert resumed["steps"] >= 128
+
+
+def test_a_warm_start_longer_than_the_run_is_refused():
+    config = train.TrainConfig(total_steps=1000, num_envs=4, steps_per_env=16)
+    with pytest.raises(ValueError, match="warm_start_steps = 5000 leaves no PPO iteration"):
+        recipe.Recipe(recipe.RecipeConfig(warm_start_steps=5000), config)

@@ -129,9 +129,7 @@ def test_check_env_and_make_without_warnings():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         env = gymnasium.make("Rock-v0")
-        # The render check would open the "human" GUI, which needs a display; rgb_array is
-        # checked below.
-        check_env(env.unwrapped, skip_render_check=True)
+        check_env(env.unwrapped)           # headless, the env offers rgb_array only
         env.close()
         from gymnasium.utils.passive_env_checker import env_render_passive_checker
         rendering = rock.RockEnv(render_mode="rgb_array")

@@ -201,3 +201,30 @@ def test_the_command_line_trains_and_resumes(tmp_path):
     clash = subprocess.run([sys.executable, script, "--resume", f"{run_dir}/checkpoint.pt",
                             "--num-envs", "8"], capture_output=True, text=True, timeout=300)
     assert clash.returncode != 0 and "num_envs" in clash.stderr
+
+
+def test_sigterm_saves_a_checkpoint_like_ctrl_c(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    script = os.path.join(os.path.dirname(__file__), "..", "train.py")
+    run_dir = tmp_path / "term"
+    process = subprocess.Popen([sys.executable, script, "--total-steps", "100000", "--num-envs", "4",
+                                "--steps-per-env", "16", "--checkpoint-every", "1000",
+                                "--run-dir", str(run_dir)], stdout=subprocess.PIPE, text=True)
+    for line in process.stdout:                               # wait for the first iteration
+        if line.startswith("it "):
+            break
+    time.sleep(1.0)
+    process.send_signal(signal.SIGTERM)
+    out, _ = process.communicate(timeout=120)
+    assert process.returncode != 0 and "interrupted: checkpoint at iteration" in out
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    rows = list(csv.DictReader(open(run_dir / "log.csv")))
+    assert state["iteration"] >= 1 and len(rows) == state["iteration"]
+
+
+def test_a_run_too_small_for_its_minibatches_says_so():
+    with pytest.raises(ValueError, match="cannot fill 4 minibatches"):
+        train.TrainConfig(num_envs=1, steps_per_env=1)
