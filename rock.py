@@ -241,6 +241,12 @@ class TaskConfig:
         if set(self.reward_weights) != set(REWARD_WEIGHTS):
             raise ValueError(f"reward_weights has {sorted(self.reward_weights)}; it needs exactly "
                              f"{sorted(REWARD_WEIGHTS)}")
+        for name, (low, high) in (("command_period_s", (0.012, 1e5)),
+                                  ("terrain_height_m", (0.0, 1.0))):
+            value = getattr(self, name)
+            if value is not None and not (len(value) == 2 and low <= value[0] <= value[1] <= high):
+                raise ValueError(f"TaskConfig.{name} = {value!r} must be (low, high) with "
+                                 f"{low} <= low <= high <= {high}")
         low, high = self.waypoint_distance_m
         if not 0.1 <= low <= high <= self.terrain_size_m - 1.0:
             raise ValueError(f"waypoint_distance_m={self.waypoint_distance_m!r} must be "
@@ -653,6 +659,7 @@ class ProjectionController:
     def __init__(self, kp_rad_s_per_rad: float = 20.0, kd_rad_s_per_rad_s: float = 0.0,
                  dt_s: float = 0.012):
         self.kp, self.kd, self.dt = kp_rad_s_per_rad, kd_rad_s_per_rad_s, dt_s
+        shell.check_ranges(self, {"kp": (0.0, 1e4), "kd": (0.0, 1e4), "dt": (1e-5, 10.0)})
         self.reset()
 
     def reset(self):

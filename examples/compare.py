@@ -32,6 +32,8 @@ def evaluate_tracking(controller, episodes: int = 10, seed: int = 50_001, terrai
     heading error of the velocity (deg, over samples faster than 2 cm/s), and the fraction of
     samples within 30 deg of the command. Per-episode means too, for paired comparisons
     (examples/compare.py)."""
+    if not (isinstance(episodes, int) and episodes >= 1):
+        raise ValueError(f"episodes={episodes!r} must be an integer >= 1")
     env = rock.RockEnv(params=params, terrain=terrain, randomize=randomize, coast_steps=0,
                   episode_s=episode_s)
     along, heading, within, moving, per_episode, per_episode_heading = [], [], [], [], [], []

@@ -355,3 +355,14 @@ def test_firmware_loop_applies_the_voltage_late_and_once_per_step():
     assert 0.1 * once_now[0] < once_late[0] < 0.5 * once_now[0]
     with pytest.raises(ValueError, match="action_delay_s"):
         rock.RockParams(action_delay_s=0.012)
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda: rock.ProjectionController(kp_rad_s_per_rad=float("nan")), r"ProjectionController\.kp"),
+    (lambda: rock.ProjectionController(dt_s=0.0), r"ProjectionController\.dt"),
+    (lambda: rock.TaskConfig(command_period_s=(5.0, 3.0)), "command_period_s"),
+    (lambda: rock.TaskConfig(terrain_height_m=(0.03, -0.01)), "terrain_height_m"),
+    (lambda: compare.evaluate_tracking(rock.ProjectionController(), episodes=0), "episodes=0")])
+def test_more_bad_settings_name_themselves(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()
