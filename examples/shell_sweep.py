@@ -78,35 +78,32 @@ def run(plot=True, seeds=range(5), episodes=4, out_dir=None) -> list:
         print(rows[-1])
     if plot:
         import matplotlib.pyplot as plt
-        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.5))
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
         labels = [r["shell"] for r in rows]
-        ax1.bar(
-            labels,
-            [r["median_turn_s"] for r in rows],
-            color=["grey"] + ["tab:orange"] * (len(rows) - 1),
-        )
-        ax1.set_ylabel("median time to turn 90 deg (s), 10 = never")
+        turned = [int(r["turned"].split("/")[0]) for r in rows]
+        bars = ax1.bar(labels, turned, color=["grey"] + ["tab:orange"] * (len(rows) - 1),
+                       label="runs that turned 90 deg within 10 s")
+        for bar, r, k in zip(bars, rows, turned):            # what a turn took, or that none came
+            text = f"{r['median_turn_s']:.1f} s" if r["median_turn_s"] < 10.0 else \
+                "never" if k == 0 else "> 10 s"
+            ax1.annotate(text, (bar.get_x() + bar.get_width() / 2, k), ha="center", va="bottom",
+                         fontsize=8, xytext=(0, 2), textcoords="offset points")
+        ax1.set_ylim(0, len(seeds) + 1)
+        ax1.set_ylabel(f"turns while rolling (of {len(seeds)} runs)")
         ax1.set_xlabel("bulge = dent amplitude (sphere: the control)")
-        ax2.plot(
-            labels,
-            [r["velocity_along_m_s"] for r in rows],
-            "o-",
-            label="velocity along command (m/s)",
-        )
-        ax2.set_ylabel("velocity along command (m/s)")
+        ax1.legend(loc="upper left", fontsize=8, title="label: median time to turn",
+                   title_fontsize=8)
+        line1, = ax2.plot(labels, [r["velocity_along_m_s"] for r in rows], "o-",
+                          label="velocity along the command (m/s)")
+        ax2.set_ylabel("velocity along the command (m/s)")
         ax3 = ax2.twinx()
-        ax3.plot(
-            labels,
-            [r["heading_error_deg"] for r in rows],
-            "s--",
-            color="tab:red",
-            label="heading error (deg)",
-        )
+        line2, = ax3.plot(labels, [r["heading_error_deg"] for r in rows], "s--", color="tab:red",
+                          label="heading error (deg)")
         ax3.set_ylabel("heading error (deg)")
         ax2.set_xlabel("shell")
-        fig.suptitle(
-            "projection controller, flat ground: steering authority against shell unevenness"
-        )
+        ax3.legend(handles=[line1, line2], loc="lower left", fontsize=8,
+                   title=f"tracking, {episodes} episodes", title_fontsize=8)
+        fig.suptitle("projection controller, flat ground: steering against shell unevenness")
         fig.tight_layout()
         rows.append({"plot": examples.save(fig, out_dir, "shell_sweep", "shell_sweep.png"),
                      "figure": fig})
@@ -115,7 +112,10 @@ def run(plot=True, seeds=range(5), episodes=4, out_dir=None) -> list:
 
 if __name__ == "__main__":
     parser = examples.cli(__doc__, seed=False)
-    parser.add_argument("--seeds", type=int, default=5, help="turning runs per shell, seeds 0..N-1")
+    parser.add_argument("--seeds", type=int, default=5, help="turning runs per shell (default 5)")
+    parser.add_argument("--seed", type=int, default=0, help="the first turning run's seed")
+    parser.add_argument("--episodes", type=int, default=4, help="tracking episodes per shell")
     args = parser.parse_args()
     examples.script_backend()
-    run(seeds=range(args.seeds), out_dir=examples.DOCS if args.docs else args.out_dir)
+    run(seeds=range(args.seed, args.seed + args.seeds), episodes=args.episodes,
+        out_dir=examples.DOCS if args.docs else args.out_dir)

@@ -55,16 +55,17 @@ def python_frame(s):
 def test_observation_frame_equals_the_simulators(harness):
     states = random_states(3000)
     out = harness(["F " + line(s) for s in states])
-    worst, compared = 0.0, 0
+    worst, compared = np.zeros(len(rock.OBS_SPEC)), 0
     for s, row in zip(states, out):
         values = np.array(row.split(), dtype=float)
         w, x, y, z = s["quat_wxyz"]
         if abs(1 - 2 * (x * x + y * y)) < 1e-4:
             continue  # motor axis horizontal within 1e-4: eq. (2)'s branch is decided by rounding
-        worst = max(worst, np.abs(values[:15] - python_frame(s)).max())
+        worst = np.maximum(worst, np.abs(values[:15] - python_frame(s)))      # per field
         compared += 1
     assert compared > 2950
-    assert worst <= 1e-5
+    wrong = {name: round(float(e), 6) for (name, _), e in zip(rock.OBS_SPEC, worst) if e > 1e-5}
+    assert not wrong, f"rock_observation_frame differs from rock.observation_frame in {wrong}"
 
 
 def test_a_wrong_sign_would_be_caught(harness):
