@@ -9,6 +9,9 @@ import numpy as np
 import examples
 import rock
 
+MISS_DEG = 45.0
+"""A run whose motion points more than this far from its command missed it."""
+
 
 def run(plot=True, seconds=4.0, directions=8, terrain="flat", seed=0, out_dir=None) -> dict:
     """Each run starts lying still with its rolling direction along +x and commands one direction.
@@ -40,6 +43,7 @@ def run(plot=True, seconds=4.0, directions=8, terrain="flat", seed=0, out_dir=No
                     "distance_m": round(float(np.linalg.norm(moved)), 3),
                     "along_m": round(float(moved @ command), 3),
                     "direction_error_deg": round(error, 1),
+                    "missed": bool(error > MISS_DEG),
                 }
             )
             print(results[-1])
@@ -49,19 +53,26 @@ def run(plot=True, seconds=4.0, directions=8, terrain="flat", seed=0, out_dir=No
     out = {"runs": results, "paths": paths}
     if plot:
         import matplotlib.pyplot as plt
-        fig, ax = plt.subplots(figsize=(6, 6))
+        fig, ax = plt.subplots(figsize=(6.5, 6.5))
         for path, result in zip(paths, results):
-            line, = ax.plot(path[:, 0], path[:, 1], label=f"{result['command_deg']} deg")
+            missed = result["direction_error_deg"] > MISS_DEG
+            label = f"{result['command_deg']} deg" + (
+                f": missed by {result['direction_error_deg']:.0f} deg" if missed else "")
+            line, = ax.plot(path[:, 0], path[:, 1], lw=2.5 if missed else 1.5, label=label,
+                            ls="--" if missed else "-")
             a = math.radians(result["command_deg"])
             ax.annotate("", xy=(0.5 * math.cos(a), 0.5 * math.sin(a)), xytext=(0, 0),
-                        arrowprops={"arrowstyle": "->", "color": line.get_color(), "alpha": 0.5})
+                        arrowprops={"arrowstyle": "->", "color": line.get_color(), "alpha": 0.6})
+            if missed:
+                ax.plot(*path[-1], "x", color=line.get_color(), ms=10, mew=2)
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-        ax.set_title(
-            f"projection controller, {seconds:.0f} s toward each command (arrows), from rest"
-        )
-        ax.legend(fontsize=7)
+        ax.set_title(f"projection controller, {seconds:.0f} s from rest toward each command "
+                     "(arrows)\ndashed, x: missed by more than 45 deg. Each starts with its motor "
+                     "axis along y: it must\nturn for a command off the x axis, and a command "
+                     "along y meets eq. (2)'s singularity (DESIGN.md)", fontsize=8)
+        ax.legend(fontsize=7, loc="lower left")
         out["figure"] = fig
         out["plot"] = examples.save(fig, out_dir, "projection_demo", "projection_demo.png")
     return out
