@@ -114,7 +114,8 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
     path = np.array(path)
     errors = cross_track_m(path)
     straight = errors[on_straights(path)]
-    reached = int(progress // (PERIMETER_M / 4)) if operator == "tape" else target - 1
+    passed = int(np.searchsorted(EDGE_START_M[1:], progress, side="right"))   # corners passed
+    reached = passed if operator == "tape" else target - 1
     result = {"controller": name, "terrain": terrain, "operator": operator, "completed": completed,
               "time_s": round(time_s, 2),
               "mean_speed_m_s": round(float(PERIMETER_M / time_s), 4) if completed else 0.0,
