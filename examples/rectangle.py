@@ -50,13 +50,14 @@ def tape_point(s_m) -> np.ndarray:
     return CORNERS[k] + EDGES[k] * (s - EDGE_START_M[k]) / np.linalg.norm(EDGES[k])
 
 
-def tape_progress(point, previous_m, window_m=(-0.5, 1.0), step_m=0.01) -> float:
-    """Arc length (unwrapped, never decreasing) of the tape point nearest `point`, searched in a
-    window round the previous progress, so that the operator never jumps across the rectangle."""
-    candidates = previous_m + np.arange(window_m[0], window_m[1], step_m)
-    nearest = np.array([tape_point(s) for s in candidates])
-    best = candidates[int(np.argmin(np.linalg.norm(nearest - point, axis=1)))]
-    return max(previous_m, float(best))
+def tape_progress(point, previous_m, window_m=0.3, step_m=0.01, reach_m=0.6) -> float:
+    """Arc length (unwrapped, never decreasing) of the tape point nearest `point`, searched within
+    window_m of the previous progress so that the operator never jumps across the rectangle; a
+    robot farther than reach_m from the tape makes no progress (it must come back first)."""
+    candidates = previous_m + np.arange(-window_m, window_m + step_m / 2, step_m)
+    distances = [np.linalg.norm(tape_point(s) - point) for s in candidates]
+    k = int(np.argmin(distances))
+    return max(previous_m, float(candidates[k])) if distances[k] <= reach_m else previous_m
 
 
 def make_controller(controller):
