@@ -165,3 +165,8 @@ def test_course_runs_end_to_end_in_its_small_version():
                          env={**os.environ, "ROCK_COURSE_SMALL": "1"})
     assert out.returncode == 0, out.stderr[-2000:]
     assert "rectangle: completed True" in out.stdout and "firmware files:" in out.stdout
+
+
+def test_a_robot_far_from_the_tape_makes_no_progress():
+    from examples import rectangle
+    assert rectangle.tape_progress(np.array([0.0, 5.0]), 1.0) == 1.0
