@@ -2,7 +2,8 @@
 # # ROCK end to end, as notebook cells
 # Runs as a script (`python examples/course.py`) or opens as a notebook in Jupyter or VS Code
 # (the `# %%` cells). Shell -> robot -> projection controller -> PPO -> int8 -> TFLite Micro ->
-# firmware files, in about 7 minutes on two cores. Everything is written into a temporary folder.
+# firmware files, in about 4 minutes on two cores (3.5 measured). Everything goes into a temporary
+# folder.
 
 # %%
 import os
