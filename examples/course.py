@@ -45,7 +45,7 @@ lap = rectangle.run(controller, seed=0, plot=False, time_limit_s=30 if SMALL els
 print(f"rectangle: completed {lap['completed']} in {lap['time_s']} s")
 
 # %% [markdown]
-# ## 3. A small PPO run (about 5 minutes here; the SMALL version takes seconds)
+# ## 3. A small PPO run (189 s measured here; the SMALL version takes seconds)
 
 # %%
 config = train.TrainConfig(total_steps=4 * 16 * 2 if SMALL else 260_000,
