@@ -101,7 +101,8 @@ class RockParams:
             "voltage_limit_v": (0.1, 100.0), "lateral_friction": (0.0, 10.0),
             "rolling_friction": (0.0, 1.0), "spinning_friction": (0.0, 1.0),
             "control_period_s": (1e-4, 1.0), "physics_dt_s": (1e-5, 0.1)})
-        shell.check_ranges(self, {"action_delay_s": (0.0, self.control_period_s - self.physics_dt_s)})
+        longest = self.control_period_s - self.physics_dt_s
+        shell.check_ranges(self, {"action_delay_s": (0.0, longest)})
         self.substeps()
 
     def substeps(self) -> int:
@@ -355,7 +356,7 @@ class RockEnv(gymnasium.Env):
             mass = np.maximum(mass + rng.normal(0, 0.030, 2), 0.5 * mass)
             com_shift = np.clip(rng.normal(0, 0.01, (2, 3)), -0.02, 0.02)
             friction, self.gain = rng.uniform(0.1, 1.0), rng.uniform(2.0, 4.0)
-            if prm.firmware_loop:                          # drawn last: other draws stay as they were
+            if prm.firmware_loop:             # drawn last: the other draws stay as they were
                 delay *= rng.uniform(0.5, 2.0)
         pendulum_com = np.array([prm.pendulum_offset_m, 0, 0]) + com_shift[1]
         self.robot = p.createMultiBody(

@@ -151,7 +151,7 @@ def test_pairing_secrets_keep_their_keys_and_check_the_mac():
     again = deploy.secrets_file("24:6F:28:AA:BB:CD", existing=first)
     keys = lambda text: re.findall(r"#define ROCK_ESPNOW_\w+ (\{[^}]*\})", text)       # noqa: E731
     assert keys(first) == keys(again) and len(keys(first)) == 2
-    assert keys(first) != keys(deploy.secrets_file("24:6F:28:AA:BB:CC"))             # fresh: new keys
+    assert keys(first) != keys(deploy.secrets_file("24:6F:28:AA:BB:CC"))      # fresh: new keys
     assert "{0x24, 0x6F, 0x28, 0xAA, 0xBB, 0xCD}" in again
     with pytest.raises(ValueError, match="robot_mac"):
         deploy.secrets_file("24:6F:28")

@@ -189,7 +189,8 @@ def test_the_command_line_trains_and_resumes(tmp_path):
     import sys
     script = os.path.join(os.path.dirname(__file__), "..", "train.py")
     run_dir = str(tmp_path / "cli")
-    flags = ["--total-steps", "64", "--num-envs", "4", "--steps-per-env", "16", "--run-dir", run_dir]
+    flags = ["--total-steps", "64", "--num-envs", "4", "--steps-per-env", "16",
+             "--run-dir", run_dir]
     first = subprocess.run([sys.executable, script, *flags], capture_output=True, text=True,
                            timeout=300)
     assert first.returncode == 0, first.stderr[-2000:]
@@ -210,7 +211,8 @@ def test_sigterm_saves_a_checkpoint_like_ctrl_c(tmp_path):
     import time
     script = os.path.join(os.path.dirname(__file__), "..", "train.py")
     run_dir = tmp_path / "term"
-    process = subprocess.Popen([sys.executable, script, "--total-steps", "100000", "--num-envs", "4",
+    process = subprocess.Popen([sys.executable, script, "--total-steps", "100000",
+                                "--num-envs", "4",
                                 "--steps-per-env", "16", "--checkpoint-every", "1000",
                                 "--run-dir", str(run_dir)], stdout=subprocess.PIPE, text=True)
     for line in process.stdout:                               # wait for the first iteration
