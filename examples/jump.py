@@ -90,7 +90,8 @@ def run(
         ax2.set_ylabel("pendulum speed (rad/s)")
         ax.set_title(f"jump: {volts:.0f} V for {spin_s:.2f} s: {result['airborne_ms']:.0f} ms "
                      f"airborne, apex {apex * 1000:.0f} mm")
-        fig.legend(loc="upper right", fontsize=8)
+        handles = ax.get_legend_handles_labels()[0] + ax2.get_legend_handles_labels()[0]
+        ax2.legend(handles=handles, loc="upper right", fontsize=8)   # over the empty late part
         result["figure"], result["plot"] = fig, examples.save(fig, out_dir, "jump", "jump.png")
     return result
 

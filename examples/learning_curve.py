@@ -10,6 +10,8 @@ import csv
 import math
 import os
 
+import numpy as np
+
 import examples
 
 
@@ -32,17 +34,25 @@ def run(log_csv, baseline_m_s=None, out_dir=None) -> dict:
     ax1.plot([s for s, _ in finished], [r for _, r in finished])
     ax1.set_xlabel("environment steps (millions)")
     ax1.set_ylabel("mean return of the last 50 episodes")
-    ax2.plot(steps, log["velocity_along_m_s"], label="training rollouts")
+    along = np.array(log["velocity_along_m_s"])
+    ax2.plot(steps, along, color="tab:blue", alpha=0.3, lw=0.8, label="training rollouts")
+    window = min(20, len(along))                      # the trend under the rollout-to-rollout noise
+    smooth = np.convolve(along, np.ones(window) / window, mode="valid")
+    ax2.plot(steps[window - 1:], smooth, color="tab:blue", lw=2,
+             label=f"mean of {window} iterations")
     if baseline_m_s is not None:
         ax2.axhline(baseline_m_s, color="grey", ls="--", label=f"baseline {baseline_m_s:.3f} m/s")
     ax2.set_xlabel("environment steps (millions)")
     ax2.set_ylabel("velocity along the command (m/s)")
     ax2.legend(fontsize=8)
-    name = os.path.basename(os.path.dirname(os.path.abspath(log_csv)))
+    name = os.path.splitext(os.path.basename(log_csv))[0]            # a run's log.csv: its run
+    if name == "log":
+        name = os.path.basename(os.path.dirname(os.path.abspath(log_csv)))
     fig.suptitle(f"learning curve of {name}: {len(steps)} iterations, {steps[-1]:.2f} M steps, "
                  f"{log['elapsed_s'][-1] / 60:.1f} min")
     fig.tight_layout()
-    path = examples.save(fig, out_dir, "learning_curve", f"learning_curve_{name}.png")
+    filename = "learning_curve.png" if out_dir == examples.DOCS else f"learning_curve_{name}.png"
+    path = examples.save(fig, out_dir, "learning_curve", filename)
     return {"log": log, "figure": fig, "plot": path}
 
 
