@@ -162,3 +162,19 @@ def test_committed_config_is_what_write_firmware_generates(tmp_path):
     written = deploy.write_firmware(model, out_dir=str(tmp_path), source=deploy.SHIPPED_MODEL)
     for key, path in (("config", deploy.CONFIG_PATH), ("model", deploy.MODEL_ARRAY_PATH)):
         assert open(written[key]).read() == open(os.path.join(deploy.FIRMWARE_DIR, path)).read()
+
+
+def test_a_model_over_its_error_bounds_is_not_written(tmp_path, monkeypatch):
+    torch.manual_seed(0)
+    model = train.ActorCritic(hidden=(32, 32))
+    with torch.no_grad():
+        model.actor[-1].weight *= 1000.0           # a steep policy: int8 rounding flips its action
+    state = {"model": model.state_dict(), **train._network_record(model)}
+    torch.save(state, tmp_path / "steep.pt")
+    rng = np.random.default_rng(0)
+    monkeypatch.setattr(deploy, "rollout_observations", lambda policy, episodes, seed:
+                        rng.uniform(-1, 1, (300, rock.OBS_SIZE)).astype(np.float32))
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match="misses its error bounds.*nothing written"):
+        deploy.main(str(tmp_path / "steep.pt"), "24:6F:28:AA:BB:CC", out_dir=str(out))
+    assert not out.exists()

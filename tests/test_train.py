@@ -230,3 +230,9 @@ def test_sigterm_saves_a_checkpoint_like_ctrl_c(tmp_path):
 def test_a_run_too_small_for_its_minibatches_says_so():
     with pytest.raises(ValueError, match="cannot fill 4 minibatches"):
         train.TrainConfig(num_envs=1, steps_per_env=1)
+
+
+def test_resuming_a_finished_run_says_so(tmp_path):
+    result = train.train(tiny(tmp_path, total_steps=64))
+    with pytest.raises(ValueError, match="already trained 64 steps"):
+        train.train(train.resume_config(result["checkpoint"]))
