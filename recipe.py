@@ -115,8 +115,7 @@ class Recipe(train.Extension):
             raise ValueError(f"RecipeConfig.warm_start_steps = {config.warm_start_steps} leaves no "
                              f"PPO iteration in total_steps = {train_config.total_steps}")
         self.config, self.value_coef = config, train_config.value_coef
-        terrains = train_config.terrains.split(",")              # as train.VecRock deals them out
-        robots = [terrains[i % len(terrains)] for i in range(train_config.num_envs)]
+        robots = train.robot_terrains(train_config)
         self.robot_weights = torch.as_tensor(robot_imitation_weights(config, robots))    # (N,)
 
     def settings(self) -> dict:

@@ -275,11 +275,12 @@ class RockEnv(gymnasium.Env):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode={render_mode!r} must be None or one of "
                              f"{self.metadata['render_modes']}")
-        if render_mode == "human" and not _display_available():
+        display = _display_available()
+        if render_mode == "human" and not display:
             # PyBullet's GUI would end the whole process without a reachable display.
             raise RuntimeError(f"render_mode='human' needs a display (DISPLAY="
                                f"{os.environ.get('DISPLAY')!r} is not reachable); use 'rgb_array'")
-        if not _display_available():      # so that check_env does not try the GUI headless
+        if not display:                   # so that check_env does not try the GUI headless
             self.metadata = {**self.metadata, "render_modes": ["rgb_array"]}
         self.params = params or RockParams()
         self.task = replace(task or TaskConfig(), **task_kw)
@@ -323,19 +324,19 @@ class RockEnv(gymnasium.Env):
             n = int(round(task.terrain_size_m / 0.1)) + 1
             heights = self.np_random.uniform(*task.terrain_height_m, size=(n, n))
             self.ground_offset_m = 0.5 * (heights.min() + heights.max())
-            if self.ground is None:
+            first = self.terrain_shape is None
+            if first:
                 self.terrain_centre_m = self.ground_offset_m
             # One height field, its heights replaced on every reset (a new one each time leaks).
             # PyBullet centres a field on the middle of its first height range, and a replaced one
             # keeps that centre: shifting the heights to it keeps the surface where `heights` says.
-            first = self.terrain_shape is None
             shifted = heights if first else heights - self.ground_offset_m + self.terrain_centre_m
             reuse = {} if first else {"replaceHeightfieldIndex": self.terrain_shape}
             self.terrain_shape = p.createCollisionShape(
                 p.GEOM_HEIGHTFIELD, meshScale=[0.1, 0.1, 1.0],
                 heightfieldData=shifted.reshape(-1).tolist(), numHeightfieldRows=n,
                 numHeightfieldColumns=n, physicsClientId=cid, **reuse)
-            if self.ground is None:
+            if first:
                 self.ground = p.createMultiBody(0, self.terrain_shape, physicsClientId=cid,
                                                 basePosition=[0, 0, self.ground_offset_m])
             else:
@@ -428,7 +429,7 @@ class RockEnv(gymnasium.Env):
         self.last_action = 0.0
         self.last_motor_velocity = self.volts = 0.0
         self._state = self.state()
-        self.history = [self._frame(self._state)] * OBS_HISTORY
+        self.history = [self._frame(self._state, rotation_matrix(self._state.quat))] * OBS_HISTORY
         return self._observation(), self._info({})
 
     def _command_interval(self, rng):
@@ -472,8 +473,9 @@ class RockEnv(gymnasium.Env):
         motor_angle, motor_velocity = p.getJointState(self.robot, 0, physicsClientId=cid)[:2]
         return State(position, quat, linear, angular, motor_angle, motor_velocity)
 
-    def _frame(self, state: State) -> np.ndarray:
-        gyro_body = rotation_matrix(state.quat).T @ np.asarray(state.angular)
+    def _frame(self, state: State, rotation) -> np.ndarray:
+        """One observation frame of state; rotation = rotation_matrix(state.quat)."""
+        gyro_body = rotation.T @ np.asarray(state.angular)
         return observation_frame(self.last_action, self.command, state.quat, gyro_body,
                                  state.motor_angle, state.motor_velocity)
 
@@ -522,17 +524,19 @@ class RockEnv(gymnasium.Env):
             info["reason"] = reason
             self.history = [np.zeros(len(OBS_SPEC))] * OBS_HISTORY
             return self._observation(), 0.0, True, False, info
-        frame = self._frame(state)
+        rotation = rotation_matrix(state.quat)                       # body-to-world, once a step
+        frame = self._frame(state, rotation)
         self._keep_on_terrain(state)
         self.history = [frame] + self.history[:-1]
-        terms = self._reward(state, a, previous_action, previous_motor_velocity)
+        terms = self._reward(state, rotation, a, previous_action, previous_motor_velocity)
         if self.render_mode == "human":
             p.resetDebugVisualizerCamera(0.6, 0, -35, state.position, physicsClientId=self.client)
         return self._observation(), float(sum(terms.values())), False, truncated, self._info(terms)
 
-    def _reward(self, state: State, action, previous_action, previous_motor_velocity) -> dict:
+    def _reward(self, state: State, rotation, action, previous_action,
+                previous_motor_velocity) -> dict:
         """The authors' reward terms (reward_terms) for the step that led to state."""
-        w_roll = float(rotation_matrix(state.quat)[:, 2] @ np.asarray(state.angular))
+        w_roll = float(rotation[:, 2] @ np.asarray(state.angular))
         return reward_terms(np.asarray(state.linear[:2]), self.command, action, previous_action,
                             state.motor_velocity, previous_motor_velocity, w_roll,
                             self.task.reward_weights, self.params.control_period_s)

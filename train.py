@@ -261,15 +261,21 @@ def _worker(conn, env_specs):
         conn.send(([np.stack(column) for column in zip(*rows)], finished))
 
 
+def robot_terrains(config: TrainConfig) -> list:
+    """The terrain of each robot: config.terrains given out in turn."""
+    terrains = config.terrains.split(",")
+    return [terrains[i % len(terrains)] for i in range(config.num_envs)]
+
+
 class VecRock:
     """num_envs robots in num_workers processes; step(actions) -> (obs, rewards, terminated,
     truncated, final_obs, velocity along the command), finished episodes' returns."""
 
     def __init__(self, config: TrainConfig, seed_offset: int = 0):
-        terrains, modes = config.terrains.split(","), config.command_modes.split(",")
-        self.terrains = [terrains[i % len(terrains)] for i in range(config.num_envs)]
-        specs = [({"terrain": self.terrains[i], "command_mode": modes[i % len(modes)],
-                   "randomize": config.randomize, "reward_weights": reward_weights(config.reward),
+        modes, weights = config.command_modes.split(","), reward_weights(config.reward)
+        terrains = robot_terrains(config)
+        specs = [({"terrain": terrains[i], "command_mode": modes[i % len(modes)],
+                   "randomize": config.randomize, "reward_weights": weights,
                    "params": rock.RockParams(firmware_loop=config.firmware_loop),
                    **({} if config.coast else {"coast_steps": 0})},
                   config.seed + 1000 * i + seed_offset) for i in range(config.num_envs)]

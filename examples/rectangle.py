@@ -24,7 +24,8 @@ LOOKAHEAD_M = 0.4
 # path points this close to a corner count as turning, the rest as the straights
 CORNER_ZONE_M = 0.5
 EDGES = np.roll(CORNERS, -1, axis=0) - CORNERS                                      # (4, 2)
-EDGE_START_M = np.concatenate([[0.0], np.cumsum(np.linalg.norm(EDGES, axis=1))])   # (5,)
+EDGE_LENGTHS_M = np.linalg.norm(EDGES, axis=1)                                   # (4,)
+EDGE_START_M = np.concatenate([[0.0], np.cumsum(EDGE_LENGTHS_M)])                  # (5,)
 PERIMETER_M = EDGE_START_M[-1]
 
 
@@ -44,10 +45,11 @@ def on_straights(points, corners=CORNERS, zone_m=CORNER_ZONE_M) -> np.ndarray:
 
 
 def tape_point(s_m) -> np.ndarray:
-    """The point of the tape at arc length s_m from the first corner (wrapping round)."""
-    s = float(s_m) % PERIMETER_M
-    k = min(int(np.searchsorted(EDGE_START_M, s, side="right")) - 1, 3)
-    return CORNERS[k] + EDGES[k] * (s - EDGE_START_M[k]) / np.linalg.norm(EDGES[k])
+    """The point(s) of the tape at arc length s_m (a number or an array) from the first corner,
+    wrapping round: (2,) or (..., 2)."""
+    s = np.asarray(s_m, dtype=float) % PERIMETER_M
+    k = np.minimum(np.searchsorted(EDGE_START_M, s, side="right") - 1, 3)
+    return CORNERS[k] + EDGES[k] * (s - EDGE_START_M[k])[..., None] / EDGE_LENGTHS_M[k][..., None]
 
 
 def tape_progress(point, previous_m, window_m=0.3, step_m=0.01, reach_m=0.6) -> float:
@@ -55,7 +57,7 @@ def tape_progress(point, previous_m, window_m=0.3, step_m=0.01, reach_m=0.6) -> 
     window_m of the previous progress so that the operator never jumps across the rectangle; a
     robot farther than reach_m from the tape makes no progress (it must come back first)."""
     candidates = previous_m + np.arange(-window_m, window_m + step_m / 2, step_m)
-    distances = [np.linalg.norm(tape_point(s) - point) for s in candidates]
+    distances = np.linalg.norm(tape_point(candidates) - point, axis=1)            # (61,)
     k = int(np.argmin(distances))
     return max(previous_m, float(candidates[k])) if distances[k] <= reach_m else previous_m
 

@@ -10,6 +10,8 @@ import subprocess
 
 import pytest
 
+from test_firmware import crc8   # the CRC-8 (poly 0x07) written once, in Python, for both
+
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 CORE = os.path.join(ROOT, "firmware", "libraries", "rock_core", "src")
 STOP, PROJECTION, POLICY, JUMP = 0, 1, 2, 3
@@ -41,15 +43,6 @@ def consts(harness):
              "resume_v", "filter_s", "battery_stale_ms", "period_us", "slack_us", "motor_timeout_s",
              "imu_period_us", "telemetry_bytes", "packet_bytes"]
     return dict(zip(names, (float(v) for v in harness(["consts"])[0].split())))
-
-
-def crc8(data):
-    crc = 0
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x07) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc
 
 
 def direction_bytes(dx, dy):

@@ -5,20 +5,7 @@ import torch
 import recipe
 import rock
 import train
-
-
-def tiny(tmp_path, **kw):
-    return train.TrainConfig(
-        **{
-            "total_steps": 2 * 4 * 16,
-            "num_envs": 4,
-            "steps_per_env": 16,
-            "num_workers": 2,
-            "checkpoint_every": 1,
-            "run_dir": str(tmp_path / "run"),
-            **kw,
-        }
-    )
+from test_train import tiny
 
 
 def test_behaviour_clone_fits_the_projection_controller():
