@@ -11,25 +11,19 @@ needs from the model (quantisation parameters, ops, arena size) is read from the
 generated, never copied by hand. TensorFlow is imported only where a model is converted.
 """
 import argparse
-import math
 import os
-import re
-import secrets
 import sys
-import tempfile
 import time
 
 import numpy as np
 
+import agent
+import firmware
 import rock
-import train
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SHIPPED_MODEL = os.path.join(HERE, "policies", "rock_policy_int8.tflite")
 FIRMWARE_DIR = os.path.join(HERE, "firmware")
-ARENA_MARGIN = 1.25
-"""The firmware's arena is the host measurement times this (host pointers are 8 bytes, the ESP32's
-4)."""
 MAX_ERROR = {"mean_abs_error": 0.01, "max_abs_error": 0.05, "input_step_max_error": 0.05}
 """Bounds a model must meet on held-out observations before it is written (actions in [-1, 1])."""
 
@@ -76,10 +70,10 @@ def equalize(weights, biases, calibration_obs, alpha=0.5):
     return weights, biases
 
 
-def _tf_actor(model: train.ActorCritic, calibration_obs=None, alpha=0.0):
+def _tf_actor(model: agent.ActorCritic, calibration_obs=None, alpha=0.0):
     """The actor MLP as a TensorFlow function of a fixed [1, 45] input (no Keras)."""
     import tensorflow as tf
-    linears = [m for m in model.actor if isinstance(m, train.nn.Linear)]
+    linears = [m for m in model.actor if isinstance(m, agent.nn.Linear)]
     weights = [m.weight.detach().numpy().T.astype(np.float64) for m in linears]       # (in, out)
     biases = [m.bias.detach().numpy().astype(np.float64) for m in linears]
     if alpha and model.activation == "relu":
@@ -99,20 +93,14 @@ def _tf_actor(model: train.ActorCritic, calibration_obs=None, alpha=0.0):
     return actor
 
 
-def _actor_of(policy) -> train.ActorCritic:
-    model = policy.model if isinstance(policy, train.PolicyController) else policy
-    first = model.actor[0]
-    if first.in_features != rock.OBS_SIZE:
-        raise ValueError(f"the policy takes {first.in_features} observation values; "
-                         f"rock.OBS_SPEC defines {rock.OBS_SIZE}")
-    return model
-
-
 def export_int8(policy, calibration_obs, path=None, per_channel=True, equalize_alpha=0.5) -> bytes:
     """A full-integer model (int8 input, output and weights) calibrated on calibration_obs
     (N, 45); the hidden layers are first equalised (equalize(), exact in float) unless
     equalize_alpha is 0."""
-    model = _actor_of(policy)
+    model = policy.model if isinstance(policy, agent.PolicyController) else policy
+    if model.actor[0].in_features != rock.OBS_SIZE:
+        raise ValueError(f"the policy takes {model.actor[0].in_features} observation values; "
+                         f"rock.OBS_SPEC defines {rock.OBS_SIZE}")
     calibration_obs = check_observations(calibration_obs, "calibration_obs")
     import tensorflow as tf
     actor = _tf_actor(model, calibration_obs, equalize_alpha)
@@ -218,173 +206,33 @@ def input_step_error(policy, int8: Int8Policy, obs) -> float:
 
 
 def arena_bytes(model_bytes) -> int:
-    """The tensor arena (bytes) TFLM on this host used for the model: its
-    RecordingMicroAllocator's total, which it prints on the C stderr (captured here through a
-    temporary file)."""
-    interpreter = _tflm().Interpreter.from_bytes(model_bytes, arena_size=1 << 20)
-    interpreter.set_input(np.zeros((1, rock.OBS_SIZE), np.int8), 0)
-    interpreter.invoke()
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile(mode="w+") as captured:
-        os.dup2(captured.fileno(), 2)
-        try:
-            interpreter.print_allocations()
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-        captured.seek(0)
-        text = captured.read()
-    match = re.search(r"Arena allocation total (\d+) bytes", text)
-    if not match:
-        raise RuntimeError(f"TFLM did not report its arena use: {text[:200]!r}")
-    return int(match.group(1))
-
-
-def mac_count(model: train.ActorCritic) -> int:
-    """Multiply-accumulates of one actor inference: sum of in x out over its layers."""
-    linears = [m for m in model.actor if isinstance(m, train.nn.Linear)]
-    return sum(m.in_features * m.out_features for m in linears)
+    """The tensor arena (bytes) TFLM on this host uses for the model (firmware.arena_bytes)."""
+    return firmware.arena_bytes(_tflm().Interpreter.from_bytes(model_bytes, arena_size=1 << 20))
 
 
 def host_inference_us(int8: Int8Policy, n=2000) -> float:
-    obs = np.zeros((1, rock.OBS_SIZE), np.int8)
     start = time.perf_counter()
     for _ in range(n):
-        int8.interpreter.set_input(obs, 0)
+        int8.interpreter.set_input(np.zeros((1, rock.OBS_SIZE), np.int8), 0)
         int8.interpreter.invoke()
     return (time.perf_counter() - start) / n * 1e6
 
 
-def _c_array(name, data: bytes) -> str:
-    rows = [", ".join(f"0x{b:02x}" for b in data[i:i + 16]) for i in range(0, len(data), 16)]
-    return f"alignas(16) const unsigned char {name}[] = {{\n  " + ",\n  ".join(rows) + "\n};\n"
-
-
-def parse_mac(text, name="station_mac") -> list:
-    """"24:6F:28:AA:BB:CC" -> six ints, or ValueError naming the value and the form."""
-    parts = str(text).split(":")
-    if len(parts) != 6 or not all(re.fullmatch(r"[0-9A-Fa-f]{2}", part) for part in parts):
-        raise ValueError(f"{name}={text!r} must be six hex bytes like 24:6F:28:AA:BB:CC")
-    return [int(part, 16) for part in parts]
-
-
-RESOLVER_CALLS = {"FULLY_CONNECTED": "AddFullyConnected", "RELU": "AddRelu", "TANH": "AddTanh",
-                  "MINIMUM": "AddMinimum", "MAXIMUM": "AddMaximum", "QUANTIZE": "AddQuantize",
-                  "DEQUANTIZE": "AddDequantize", "RELU_N1_TO_1": "AddReluN1To1", "ELU": "AddElu"}
-CONFIG_PATH = os.path.join("libraries", "rock_core", "src", "rock_config.h")
-SECRETS_PATH = os.path.join("libraries", "rock_core", "src", "rock_secrets.h")
-MODEL_ARRAY_PATH = os.path.join("rock", "model_data.cc")
-
-
-def _brace(values, form="0x{:02X}") -> str:
-    return "{" + ", ".join(form.format(v) for v in values) + "}"
-
-
-def selftest_inputs(count=4) -> np.ndarray:
-    """Fixed observations (count, 45) in [-1, 1] for the firmware's boot self-test: the same every
-    time, so the committed config is reproducible."""
-    k = np.arange(rock.OBS_SIZE)
-    return np.stack([np.sin(0.7 * k * (n + 1) + n) for n in range(count)]).astype(np.float32)
-
-
 def firmware_files(model_bytes, source="(bytes)", station_mac="FF:FF:FF:FF:FF:FF",
                    arena=None) -> dict:
-    """The generated firmware files, path under firmware/ -> text: rock/model_data.cc (the model
-    as a C array) and rock_core/src/rock_config.h (everything read from the model and rock.py,
-    with boot self-test vectors from the host's TFLM)."""
-    mac = parse_mac(station_mac)
+    """firmware.files of a model: its quantisation, ops and arena read from it, and the boot
+    self-test's expected outputs from the host's TFLM."""
+    firmware.parse_mac(station_mac)                        # every input checked first
     int8 = Int8Policy(model_bytes)
     arena = arena or arena_bytes(model_bytes)
     ops = model_ops(model_bytes)
-    unknown = [op for op in ops if op not in RESOLVER_CALLS]
-    if unknown:
-        raise ValueError(f"the model uses ops {unknown} that write_firmware cannot register yet")
-    tests = quantize(selftest_inputs(), int8.input_scale, int8.input_zero_point)       # (4, 45)
+    tests = quantize(firmware.selftest_inputs(), int8.input_scale, int8.input_zero_point)  # (4, 45)
     outputs = []
     for row in tests:
         int8.interpreter.set_input(row[None], 0)
         int8.interpreter.invoke()
         outputs.append(int(int8.interpreter.get_output(0)[0, 0]))
-    prm, projection, jump = rock.RockParams(), rock.ProjectionController(), rock.JumpManeuver()
-    stamp = f"generated by deploy.write_firmware from {os.path.basename(str(source))}; do not edit"
-    define = {
-        "Observation (paper Table 1): rock.OBS_SPEC, newest frame first.": {
-            "ROCK_OBS_FRAME": len(rock.OBS_SPEC), "ROCK_OBS_HISTORY": rock.OBS_HISTORY,
-            "ROCK_OBS_SIZE": rock.OBS_SIZE,
-            **{f"ROCK_OBS_{name.upper()}": k for k, (name, _) in enumerate(rock.OBS_SPEC)}},
-        "Quantisation, read from the model's input and output tensors.": {
-            "ROCK_INPUT_SCALE": f"{int8.input_scale!r}f",
-            "ROCK_INPUT_ZERO_POINT": int8.input_zero_point,
-            "ROCK_OUTPUT_SCALE": f"{int8.output_scale!r}f",
-            "ROCK_OUTPUT_ZERO_POINT": int8.output_zero_point},
-        f"Ops ({', '.join(ops)}) and the arena: host measurement {arena} B x {ARENA_MARGIN}.": {
-            "ROCK_MODEL_OP_COUNT": len(ops),
-            "ROCK_REGISTER_OPS(resolver)": " ".join(f"(resolver).{RESOLVER_CALLS[op]}();"
-                                                    for op in ops),
-            "ROCK_ARENA_BYTES": int(math.ceil(arena * ARENA_MARGIN / 16) * 16)},
-        "Boot self-test: deploy.selftest_inputs through the host's TFLM (+-1 allowed).": {
-            "ROCK_SELFTEST_COUNT": len(tests),
-            "ROCK_SELFTEST_INPUTS": "{" + ", ".join(_brace(r, "{}") for r in tests) + "}",
-            "ROCK_SELFTEST_OUTPUTS": _brace(outputs, "{}")},
-        "Action and motor model (rock.RockParams), the projection controller.": {
-            "ROCK_ACTION_SCALE_RAD_S": f"{rock.ACTION_SCALE_RAD_S!r}f",
-            "ROCK_CONTROL_PERIOD_US": int(round(prm.control_period_s * 1e6)),
-            "ROCK_VELOCITY_GAIN_V_PER_RAD_S": f"{prm.velocity_gain_v_per_rad_s!r}f",
-            "ROCK_VOLTAGE_LIMIT_V": f"{prm.voltage_limit_v!r}f",
-            "ROCK_PROJECTION_KP": f"{projection.kp!r}f",
-            "ROCK_PROJECTION_KD": f"{projection.kd!r}f"},
-        "The jump (rock.JumpManeuver): aim, open-loop voltage for a time, coast.": {
-            "ROCK_JUMP_VOLTS": f"{jump.volts!r}f",
-            "ROCK_JUMP_SPIN_MS": int(round(jump.spin_s * 1000)),
-            "ROCK_JUMP_START_ANGLE_RAD": f"{jump.start_angle_rad!r}f"},
-        "Safety and radio (the keys are in rock_secrets.h, kept out of git).": {
-            "ROCK_RADIO_TIMEOUT_MS": 300, "ROCK_BATTERY_CUTOFF_V": "20.0f"}}
-    lines = [f"// {stamp}", "#pragma once", "#include <stdint.h>"]
-    for comment, macros in define.items():
-        lines += ["", f"// {comment}"]
-        lines += [f"#define {name} {value}" for name, value in macros.items()]
-    lines += ["static const float ROCK_OBS_SCALE[ROCK_OBS_FRAME] = "
-              + _brace([scale for _, scale in rock.OBS_SPEC], "{!r}f") + ";",
-              "static const uint8_t ROCK_STATION_MAC[6] = " + _brace(mac) + ";", ""]
-    model_text = (f"// {stamp}\n// {len(model_bytes)} bytes of TFLite flatbuffer.\n"
-                  f"#include \"model_data.h\"\n\n{_c_array('g_rock_model', model_bytes)}"
-                  f"const unsigned int g_rock_model_len = {len(model_bytes)};\n")
-    return {CONFIG_PATH: "\n".join(lines), MODEL_ARRAY_PATH: model_text}
-
-
-def secrets_file(robot_mac, existing=None) -> str:
-    """rock_secrets.h: the ESP-NOW keys and the robot's MAC for the station. The keys of an
-    existing file are kept (new keys would unpair a robot and station already flashed)."""
-    mac = parse_mac(robot_mac, "robot_mac")
-    keys = {name: secrets.token_bytes(16) for name in ("ROCK_ESPNOW_PMK", "ROCK_ESPNOW_LMK")}
-    for name in keys:
-        found = re.search(rf"#define {name} \{{([^}}]*)\}}", existing or "")
-        if found:
-            keys[name] = bytes(int(v, 16) for v in found.group(1).split(","))
-    lines = ["// generated by deploy.secrets_file: pairing keys, kept out of git; do not share",
-             "#pragma once", *(f"#define {name} {_brace(key)}" for name, key in keys.items()),
-             f"#define ROCK_ROBOT_MAC {_brace(mac)}", ""]
-    return "\n".join(lines)
-
-
-def write_together(files: dict) -> list:
-    """Writes {path: text or bytes} as one unit: every file goes to a temporary beside it first, and
-    only when all are written are they renamed into place (a failure leaves the old set)."""
-    temporary = []
-    try:
-        for path, data in files.items():
-            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-            with open(f"{path}.tmp", "wb") as f:
-                temporary.append(f"{path}.tmp")
-                f.write(data.encode() if isinstance(data, str) else data)
-        for path in files:
-            os.replace(f"{path}.tmp", path)
-    finally:
-        for tmp in temporary:
-            if os.path.exists(tmp):
-                os.remove(tmp)
-    return list(files)
+    return firmware.files(model_bytes, int8, ops, arena, tests, outputs, source, station_mac)
 
 
 def write_firmware(model_bytes, out_dir=FIRMWARE_DIR, source="(bytes)",
@@ -392,9 +240,9 @@ def write_firmware(model_bytes, out_dir=FIRMWARE_DIR, source="(bytes)",
     """firmware_files written together under out_dir. Returns their paths and the arena."""
     arena = arena or arena_bytes(model_bytes)
     files = firmware_files(model_bytes, source, station_mac, arena)
-    paths = {"config": os.path.join(out_dir, CONFIG_PATH),
-             "model": os.path.join(out_dir, MODEL_ARRAY_PATH)}
-    write_together({paths["config"]: files[CONFIG_PATH], paths["model"]: files[MODEL_ARRAY_PATH]})
+    names = {"config": firmware.CONFIG_PATH, "model": firmware.MODEL_ARRAY_PATH}
+    paths = {key: os.path.join(out_dir, name) for key, name in names.items()}
+    firmware.write_together({paths[key]: files[name] for key, name in names.items()})
     return {**paths, "arena_bytes": arena}
 
 
@@ -403,10 +251,10 @@ def main(checkpoint, station_mac="FF:FF:FF:FF:FF:FF", robot_mac=None, out_dir="r
     """Export, check against MAX_ERROR on held-out observations, then write the model, the model
     array and the config together (and, with robot_mac, rock_secrets.h): under out_dir, or (ship)
     into policies/ and firmware/."""
-    parse_mac(station_mac)                                  # every input checked before any work
+    firmware.parse_mac(station_mac)                      # every input checked before any work
     if robot_mac is not None:
-        parse_mac(robot_mac, "robot_mac")
-    policy = train.load_policy(checkpoint)
+        firmware.parse_mac(robot_mac, "robot_mac")
+    policy = agent.load_policy(checkpoint)
     calibration = rollout_observations(policy, episodes=4, seed=20_000)
     held_out = rollout_observations(policy, episodes=4, seed=30_000)
     report = {}
@@ -418,11 +266,10 @@ def main(checkpoint, station_mac="FF:FF:FF:FF:FF:FF", robot_mac=None, out_dir="r
         print(f"{name:>22}: {len(model_bytes)} bytes, |int8 - float| mean "
               f"{errors['mean_abs_error']:.4f} max {errors['max_abs_error']:.4f} on "
               f"{errors['samples']} held-out obs")
-    # Shipped: the last, per-channel weights on equalised layers (the only variant that met max
-    # 0.05 for every policy so far).
+    # Shipped: the last, per-channel weights on equalised layers (alone met max 0.05 every time)
     int8 = Int8Policy(model_bytes)
     errors = {**errors, "input_step_max_error": input_step_error(policy, int8, held_out)}
-    arena, macs = arena_bytes(model_bytes), mac_count(policy.model)
+    arena, macs = arena_bytes(model_bytes), agent.mac_count(policy.model)
     print(f"float policy on int8-stepped inputs alone: max action change "
           f"{errors['input_step_max_error']:.4f}\nmodel {len(model_bytes)} B, TFLM arena {arena} B "
           f"on this host, {macs} MACs, ops {model_ops(model_bytes)}, host TFLM "
@@ -437,10 +284,10 @@ def main(checkpoint, station_mac="FF:FF:FF:FF:FF:FF", robot_mac=None, out_dir="r
     files = {os.path.join(firmware_dir, path): text
              for path, text in firmware_files(model_bytes, model_path, station_mac, arena).items()}
     if robot_mac is not None:
-        secrets_path = os.path.join(firmware_dir, SECRETS_PATH)
+        secrets_path = os.path.join(firmware_dir, firmware.SECRETS_PATH)
         existing = open(secrets_path).read() if os.path.exists(secrets_path) else None
-        files[secrets_path] = secrets_file(robot_mac, existing)
-    written = write_together({model_path: model_bytes, **files})
+        files[secrets_path] = firmware.secrets_file(robot_mac, existing)
+    written = firmware.write_together({model_path: model_bytes, **files})
     print("wrote", ", ".join(written))
     return {**report, **errors, "macs": macs, "arena_bytes": arena, "written": written}
 
@@ -450,14 +297,12 @@ if __name__ == "__main__":
     cli.add_argument("checkpoint", help="a checkpoint or shipped policy (.pt)")
     cli.add_argument("station_mac", nargs="?", default="FF:FF:FF:FF:FF:FF",
                      help="the station's MAC address, like 24:6F:28:AA:BB:CC (the firmware refuses "
-                          "the "
-                          "broadcast address FF:FF:FF:FF:FF:FF at boot)")
+                          "the broadcast address FF:FF:FF:FF:FF:FF at boot)")
     cli.add_argument("--robot-mac", default=None,
                      help="the robot's MAC (it prints it at boot): writes rock_secrets.h with the "
                           "pairing keys, kept across runs and out of git")
     cli.add_argument("--out-dir", default="runs/deploy", help="where to write unless --ship")
-    cli.add_argument("--ship", action="store_true",
-                     help="write policies/ and firmware/ in the repository")
+    cli.add_argument("--ship", action="store_true", help="write policies/, firmware/ in the repo")
     args = cli.parse_args()
     try:
         main(args.checkpoint, args.station_mac, args.robot_mac, args.out_dir, args.ship)

@@ -20,6 +20,8 @@ import argparse
 import numpy as np
 import torch
 
+import agent
+import configs
 import rock
 import shell
 import train
@@ -147,15 +149,15 @@ class Recipe(train.Extension):
 def main(argv=None):
     cli = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                   formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    train.add_config_flags(cli.add_argument_group("recipe"), RecipeConfig)
-    train.add_config_flags(cli.add_argument_group("PPO (train.py)"), train.TrainConfig)
+    configs.add_config_flags(cli.add_argument_group("recipe"), RecipeConfig)
+    configs.add_config_flags(cli.add_argument_group("PPO (train.py)"), train.TrainConfig)
     args = vars(cli.parse_args(argv))
     names = set(RecipeConfig.__dataclass_fields__)
     recipe_args = {k: v for k, v in args.items() if k in names}
     try:
         config = train.config_from_args({k: v for k, v in args.items() if k not in names})
         if config.resume:
-            saved = train.load_checkpoint(config.resume).get("extension", {})
+            saved = agent.load_checkpoint(config.resume).get("extension", {})
             clash = {k: (v, saved.get(k)) for k, v in recipe_args.items() if saved.get(k) != v}
             if clash:
                 cli.error(f"--resume: the checkpoint's recipe differs (given, saved): {clash}")

@@ -50,9 +50,10 @@ def run(steps=3000, terrains=("flat", "rough")) -> dict:
 
 def vector_run(num_envs=16, steps=200, terrain="rough,flat") -> dict:
     """Simulation throughput of the two ways to use both cores: gymnasium's AsyncVectorEnv (one
-    process per robot) against train.VecRock (two processes, each stepping its half of the
+    process per robot) against parallel.VecRock (two processes, each stepping its half of the
     robots)."""
     import gymnasium
+    import parallel
     import train
     terrains = terrain.split(",")
     actions = np.zeros((num_envs, 1), np.float32)
@@ -67,7 +68,8 @@ def vector_run(num_envs=16, steps=200, terrain="rough,flat") -> dict:
         vector.step(actions)
     async_rate = num_envs * steps / (time.perf_counter() - start)
     vector.close()
-    envs = train.VecRock(train.TrainConfig(num_envs=num_envs, terrains=terrain))
+    config = train.TrainConfig(num_envs=num_envs, terrains=terrain)
+    envs = parallel.VecRock(train.robot_specs(config), config.num_workers)
     envs.observations()
     start = time.perf_counter()
     for _ in range(steps):
@@ -89,8 +91,8 @@ def _spin(stop):
 def busy_policy_calls(calls=500, busy=2) -> dict:
     """ms per call of the shipped policy on one observation, alone and while `busy` CPU-bound
     processes hold the cores (PolicyController runs the call on one torch thread)."""
-    import train
-    policy = train.load_policy()
+    import agent
+    policy = agent.load_policy()
     obs = np.zeros(rock.OBS_SIZE, np.float32)
     result = {}
     for label, load in (("idle", 0), (f"{busy} busy processes", busy)):

@@ -130,9 +130,9 @@ def paired_difference(results, name, baseline="projection") -> dict:
 
 def shipped_controllers(checkpoint=None) -> dict:
     import deploy
-    import train
+    import agent
     chosen = {"projection": rock.ProjectionController,
-              "policy": functools.partial(train.load_policy, checkpoint or train.SHIPPED_POLICY)}
+              "policy": functools.partial(agent.load_policy, checkpoint or agent.SHIPPED_POLICY)}
     if checkpoint is None:
         chosen["int8"] = functools.partial(deploy.Int8Policy, deploy.SHIPPED_MODEL)
     return chosen

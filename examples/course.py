@@ -14,6 +14,7 @@ import numpy as np
 import deploy
 import rock
 import shell
+import agent
 import train
 from examples import compare, rectangle
 
@@ -52,7 +53,7 @@ config = train.TrainConfig(total_steps=4 * 16 * 2 if SMALL else 260_000,
                            num_envs=4 if SMALL else 32, steps_per_env=16 if SMALL else 64,
                            run_dir=os.path.join(WORK, "ppo"))
 result = train.train(config)
-policy = train.load_policy(result["checkpoint"])
+policy = agent.load_policy(result["checkpoint"])
 score = compare.evaluate_tracking(policy, episodes=2 if SMALL else 10, terrain="flat")
 print(f"trained {result['steps']} steps in {result['elapsed_s']:.0f} s; v.d on flat ground "
       f"{score['velocity_along_m_s']:.3f} m/s")

@@ -68,8 +68,8 @@ def make_controller(controller):
     if controller == "projection":
         return rock.ProjectionController()
     if controller == "policy":
-        import train
-        return train.load_policy(train.SHIPPED_POLICY)
+        import agent
+        return agent.load_policy(agent.SHIPPED_POLICY)
     if controller == "int8":
         import deploy
         return deploy.Int8Policy(deploy.SHIPPED_MODEL)

@@ -14,6 +14,8 @@ import argparse
 import functools
 import os
 
+import agent
+import configs
 import rock
 import train
 from examples import compare
@@ -47,16 +49,16 @@ def run(train_args=(), seeds=range(5), use_recipe=False, episodes=400, first_see
         run_dir = os.path.join(out_dir, f"seed_{seed}")
         checkpoint = os.path.join(run_dir, "checkpoint.pt")
         args = [*train_args, "--seed", str(seed), "--run-dir", run_dir]
-        done = os.path.exists(checkpoint) and train.load_checkpoint(checkpoint)["steps"] >= \
+        done = os.path.exists(checkpoint) and agent.load_checkpoint(checkpoint)["steps"] >= \
             train.TrainConfig(**_config_args(train_args)).total_steps
         if not done:
             if use_recipe:
                 recipe.main(args)
             else:
                 train.train(train.TrainConfig(**_config_args(args)))
-        state = train.load_checkpoint(checkpoint)
+        state = agent.load_checkpoint(checkpoint)
         controllers = {"projection": rock.ProjectionController,
-                       "policy": functools.partial(train.load_policy, checkpoint)}
+                       "policy": functools.partial(agent.load_policy, checkpoint)}
         results = compare.run(controllers, episodes=episodes, seeds=rectangle_seeds, jobs=jobs,
                               first_seed=first_seed)
         paired = compare.paired_difference(results, "policy")
@@ -78,7 +80,7 @@ def _config_args(flags) -> dict:
     """train.py's flags (a list) as TrainConfig keyword arguments, as its command line parses
     them."""
     parser = argparse.ArgumentParser()
-    train.add_config_flags(parser, train.TrainConfig)
+    configs.add_config_flags(parser, train.TrainConfig)
     known, _ = parser.parse_known_args(list(flags))
     return vars(known)
 

@@ -50,8 +50,8 @@ def _controller():
     """The shipped policy if there is one (the paper's figure shows the learned controller),
     else projection."""
     try:
-        import train
-        return train.load_policy(train.SHIPPED_POLICY)
+        import agent
+        return agent.load_policy(agent.SHIPPED_POLICY)
     except FileNotFoundError:
         return rock.ProjectionController()
 

@@ -35,8 +35,8 @@ def direction_from_keys(keys: dict, current) -> np.ndarray:
 def load_controllers() -> dict:
     controllers = {"projection": rock.ProjectionController()}
     try:
-        import train
-        controllers["policy"] = train.load_policy(train.SHIPPED_POLICY)
+        import agent
+        controllers["policy"] = agent.load_policy(agent.SHIPPED_POLICY)
     except (FileNotFoundError, ValueError) as error:
         print(f"teleop: no learned policy ({error}); projection controller only")
     return controllers

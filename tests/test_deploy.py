@@ -5,14 +5,15 @@ import numpy as np
 import pytest
 import torch
 
+import agent
 import deploy
+import firmware
 import rock
-import train
 
 
 @pytest.fixture(scope="module")
 def shipped():
-    policy = train.load_policy(train.SHIPPED_POLICY)
+    policy = agent.load_policy(agent.SHIPPED_POLICY)
     # not the calibration seeds
     held_out = deploy.rollout_observations(policy, episodes=2, seed=40_000)
     return policy, deploy.Int8Policy(deploy.SHIPPED_MODEL), held_out
@@ -35,7 +36,7 @@ def test_shipped_model_is_full_int8_with_one_op(shipped):
 
 def test_equalisation_leaves_the_float_function_unchanged():
     torch.manual_seed(0)
-    model = train.ActorCritic()
+    model = agent.ActorCritic()
     linears = [m for m in model.actor if isinstance(m, torch.nn.Linear)]
     weights = [m.weight.detach().numpy().T.astype(np.float64) for m in linears]
     biases = [m.bias.detach().numpy().astype(np.float64) for m in linears]
@@ -69,14 +70,14 @@ def test_quantize_rounds_half_away_and_clamps():
 
 def test_export_rejects_the_wrong_observation_size():
     with pytest.raises(ValueError, match="44 observation values"):
-        deploy.export_int8(train.ActorCritic(obs_size=44), np.zeros((20, 44), np.float32))
+        deploy.export_int8(agent.ActorCritic(obs_size=44), np.zeros((20, 44), np.float32))
     with pytest.raises(ValueError, match=r"calibration_obs has shape \(20, 44\)"):
-        deploy.export_int8(train.ActorCritic(), np.zeros((20, 44), np.float32))
+        deploy.export_int8(agent.ActorCritic(), np.zeros((20, 44), np.float32))
 
 
 def test_write_firmware_reads_the_models_own_parameters(tmp_path):
     torch.manual_seed(1)
-    policy = train.PolicyController(train.ActorCritic())
+    policy = agent.PolicyController(agent.ActorCritic())
     calibration = np.random.default_rng(1).uniform(-1, 1, (64, rock.OBS_SIZE)).astype(np.float32)
     model_bytes = deploy.export_int8(policy, calibration)
     written = deploy.write_firmware(model_bytes, out_dir=str(tmp_path), source="random.tflite",
@@ -115,7 +116,7 @@ def test_bad_calibration_rows_are_named():
         deploy.check_observations(obs, "calibration_obs")
     obs[7, 3], obs[11, 0] = 0.0, np.nan
     with pytest.raises(ValueError, match="row 11"):
-        deploy.export_int8(train.ActorCritic(), obs)
+        deploy.export_int8(agent.ActorCritic(), obs)
 
 
 def test_int8_policy_refuses_a_nan_observation(shipped):
@@ -137,39 +138,39 @@ def test_files_are_written_together_or_not_at_all(tmp_path):
     blocked = tmp_path / "sub"
     blocked.write_text("a file where a directory should be")
     with pytest.raises(OSError):
-        deploy.write_together({str(tmp_path / "a.txt"): "new a", str(blocked / "b.txt"): "new b"})
+        firmware.write_together({str(tmp_path / "a.txt"): "new a", str(blocked / "b.txt"): "new b"})
     assert (tmp_path / "a.txt").read_text() == "old a"        # the first file was not replaced
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "sub"]
-    written = deploy.write_together(
+    written = firmware.write_together(
         {str(tmp_path / "a.txt"): "new a", str(tmp_path / "c.bin"): b"\x01"}
     )
     assert (tmp_path / "a.txt").read_text() == "new a" and len(written) == 2
 
 
 def test_pairing_secrets_keep_their_keys_and_check_the_mac():
-    first = deploy.secrets_file("24:6F:28:AA:BB:CC")
-    again = deploy.secrets_file("24:6F:28:AA:BB:CD", existing=first)
+    first = firmware.secrets_file("24:6F:28:AA:BB:CC")
+    again = firmware.secrets_file("24:6F:28:AA:BB:CD", existing=first)
     keys = lambda text: re.findall(r"#define ROCK_ESPNOW_\w+ (\{[^}]*\})", text)       # noqa: E731
     assert keys(first) == keys(again) and len(keys(first)) == 2
-    assert keys(first) != keys(deploy.secrets_file("24:6F:28:AA:BB:CC"))      # fresh: new keys
+    assert keys(first) != keys(firmware.secrets_file("24:6F:28:AA:BB:CC"))      # fresh: new keys
     assert "{0x24, 0x6F, 0x28, 0xAA, 0xBB, 0xCD}" in again
     with pytest.raises(ValueError, match="robot_mac"):
-        deploy.secrets_file("24:6F:28")
+        firmware.secrets_file("24:6F:28")
 
 
 def test_committed_config_is_what_write_firmware_generates(tmp_path):
     model = open(deploy.SHIPPED_MODEL, "rb").read()
     written = deploy.write_firmware(model, out_dir=str(tmp_path), source=deploy.SHIPPED_MODEL)
-    for key, path in (("config", deploy.CONFIG_PATH), ("model", deploy.MODEL_ARRAY_PATH)):
+    for key, path in (("config", firmware.CONFIG_PATH), ("model", firmware.MODEL_ARRAY_PATH)):
         assert open(written[key]).read() == open(os.path.join(deploy.FIRMWARE_DIR, path)).read()
 
 
 def test_a_model_over_its_error_bounds_is_not_written(tmp_path, monkeypatch):
     torch.manual_seed(0)
-    model = train.ActorCritic(hidden=(32, 32))
+    model = agent.ActorCritic(hidden=(32, 32))
     with torch.no_grad():
         model.actor[-1].weight *= 1000.0           # a steep policy: int8 rounding flips its action
-    state = {"model": model.state_dict(), **train._network_record(model)}
+    state = {"model": model.state_dict(), **agent.network_record(model)}
     torch.save(state, tmp_path / "steep.pt")
     rng = np.random.default_rng(0)
     monkeypatch.setattr(deploy, "rollout_observations", lambda policy, episodes, seed:

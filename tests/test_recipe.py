@@ -3,6 +3,7 @@ import pytest
 import torch
 
 import recipe
+import agent
 import rock
 import train
 from test_train import tiny
@@ -20,7 +21,7 @@ def test_behaviour_clone_fits_the_projection_controller():
         obs, *_ = env.step(action)
     env.close()
     torch.manual_seed(0)
-    model = train.ActorCritic()
+    model = agent.ActorCritic()
     obs_array, actions = np.array(rows, np.float32), np.array(labels, np.float32)
     with torch.no_grad():
         before = float(
@@ -35,7 +36,7 @@ def test_behaviour_clone_fits_the_projection_controller():
 
 def test_critic_warmup_leaves_the_actor_as_it_was(tmp_path):
     torch.manual_seed(0)
-    initial = train.ActorCritic(init_std=0.5)        # the seed-0 network train() builds first
+    initial = agent.ActorCritic(init_std=0.5)        # the seed-0 network train() builds first
     config = tiny(tmp_path, total_steps=64, init_std=0.5)
     result = train.train(
         config, recipe.Recipe(recipe.RecipeConfig(critic_warmup_iterations=1), config)

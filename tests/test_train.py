@@ -6,6 +6,9 @@ import numpy as np
 import pytest
 import torch
 
+import agent
+import configs
+import robot
 import rock
 import train
 
@@ -67,7 +70,7 @@ def test_tiny_training_checkpoints_loads_and_resumes(tmp_path):
     result = train.train(tiny(tmp_path))
     assert result["iteration"] == 2 and os.path.exists(result["checkpoint"])
     assert not os.path.exists(result["checkpoint"] + ".tmp")
-    policy = train.load_policy(result["checkpoint"])
+    policy = agent.load_policy(result["checkpoint"])
     action = policy(np.zeros(rock.OBS_SIZE, np.float32))
     assert action.shape == (1,) and -1 <= action[0] <= 1
     with pytest.raises(ValueError, match="shape"):
@@ -88,7 +91,7 @@ def test_same_seed_same_first_iteration_losses(tmp_path):
 
 def test_wrong_shape_checkpoint_raises(tmp_path):
     result = train.train(tiny(tmp_path, total_steps=64, hidden="32,16"))
-    assert train.load_policy(result["checkpoint"]).model.hidden == (32, 16)  # the shape it stores
+    assert agent.load_policy(result["checkpoint"]).model.hidden == (32, 16)  # the shape it stores
     with pytest.raises(ValueError, match="other settings.*'hidden': \\('32,16', '512,256,128'\\)"):
         train.train(tiny(tmp_path, total_steps=128, resume=result["checkpoint"]))
     state = torch.load(result["checkpoint"], weights_only=True)
@@ -97,20 +100,20 @@ def test_wrong_shape_checkpoint_raises(tmp_path):
     with pytest.raises(
         ValueError, match="observation definition differs.*position 0: .*'last_action'"
     ):
-        train.load_policy(tmp_path / "other_obs.pt")
+        agent.load_policy(tmp_path / "other_obs.pt")
 
 
 def test_ship_keeps_the_policy_and_drops_the_optimiser(tmp_path):
     result = train.train(tiny(tmp_path, total_steps=64))
-    shipped = train.ship(result["checkpoint"], str(tmp_path / "policy.pt"))
+    shipped = agent.ship(result["checkpoint"], str(tmp_path / "policy.pt"))
     assert os.path.getsize(shipped) < 0.5 * os.path.getsize(result["checkpoint"])
-    full, slim = train.load_policy(result["checkpoint"]), train.load_policy(shipped)
+    full, slim = agent.load_policy(result["checkpoint"]), agent.load_policy(shipped)
     obs = np.random.default_rng(0).uniform(-1, 1, rock.OBS_SIZE).astype(np.float32)
     assert np.array_equal(full(obs), slim(obs))
 
 
 def test_reward_override_names_are_checked():
-    assert train.reward_weights("misalignment=-20")["misalignment"] == -20.0
+    assert robot.reward_weights("misalignment=-20")["misalignment"] == -20.0
     with pytest.raises(ValueError, match="speed"):
         train.TrainConfig(reward="speed=1")
 
@@ -153,7 +156,7 @@ def test_corrupt_checkpoints_name_the_file(tmp_path, content):
     path = tmp_path / "bad.pt"
     path.write_bytes(content)
     with pytest.raises(ValueError, match="bad.pt: not a readable rock checkpoint"):
-        train.load_policy(path)
+        agent.load_policy(path)
 
 
 def test_a_checkpoint_that_runs_code_is_refused(tmp_path):
@@ -162,11 +165,11 @@ def test_a_checkpoint_that_runs_code_is_refused(tmp_path):
             return (os.system, ("touch " + str(tmp_path / "ran"),))
     torch.save({"model": Payload()}, tmp_path / "evil.pt")
     with pytest.raises(ValueError, match="evil.pt"):
-        train.load_policy(tmp_path / "evil.pt")
+        agent.load_policy(tmp_path / "evil.pt")
     assert not (tmp_path / "ran").exists()
     torch.save({"weights": torch.zeros(2)}, tmp_path / "state_dict.pt")
     with pytest.raises(ValueError, match=r"state_dict.pt: not a rock checkpoint \(missing"):
-        train.load_policy(tmp_path / "state_dict.pt")
+        agent.load_policy(tmp_path / "state_dict.pt")
 
 
 @pytest.mark.parametrize("field, value, message", [
@@ -179,7 +182,7 @@ def test_bad_settings_are_refused_before_any_work(field, value, message):
 
 
 def test_help_shows_each_field_docstring():
-    docs = train.field_docs(train.TrainConfig)
+    docs = configs.field_docs(train.TrainConfig)
     assert docs["gae_lambda"].startswith("GAE lambda")
     assert len(docs) == len(train.TrainConfig.__dataclass_fields__)
 

@@ -1,0 +1,139 @@
+"""A training run on disk: its checkpoint.pt and log.csv, saved, resumed and trimmed.
+
+    python -c "import checkpoints; print(checkpoints.LOG_COLUMNS)"
+
+train.train() opens a Run. A resumed run (TrainConfig.resume) gets its weights, optimiser,
+random-number states and progress back, after its settings are checked against the ones it was
+trained with, and its log keeps only the rows up to the checkpoint (the iterations after it are
+trained again). Every write is atomic: a crash mid-write never leaves half a file. Inside `with
+run:`, Ctrl-C and SIGTERM save a checkpoint before they stop the run.
+"""
+from dataclasses import asdict
+import csv
+import os
+import signal
+import time
+
+import numpy as np
+
+import agent
+import torch
+
+LOG_COLUMNS = ["iteration", "steps", "steps_per_s", "sim_steps_per_s", "mean_return",
+               "velocity_along_m_s", "policy_loss", "value_loss", "entropy", "lr", "std",
+               "elapsed_s"]
+
+
+class Run:
+    """The run of config (a train.TrainConfig) in config.run_dir, resumed from config.resume if
+    set; iteration, steps and lr are its progress, which train() advances."""
+
+    def __init__(self, config, extension: dict, model, optimizer):
+        self.config, self.extension = config, extension
+        self.model, self.optimizer = model, optimizer
+        self.iteration, self.steps, self.elapsed_before, self.lr = 0, 0, 0.0, config.learning_rate
+        if config.resume:
+            state = agent.load_checkpoint(config.resume)
+            check_resume(state, config, extension)
+            self.iteration, self.steps, self.elapsed_before, self.lr = (
+                state[k] for k in ("iteration", "steps", "elapsed_s", "lr"))
+            if self.steps >= config.total_steps:
+                raise ValueError(f"{config.resume} has already trained {self.steps} steps: give "
+                                 f"total_steps above that to go on (it is {config.total_steps})")
+            restore(state, model, optimizer)
+        os.makedirs(config.run_dir, exist_ok=True)
+        self.checkpoint = os.path.join(config.run_dir, "checkpoint.pt")
+        self.log_path = os.path.join(config.run_dir, "log.csv")
+        trim_log(self.log_path, self.iteration)      # rows after the checkpoint are trained again
+        self.start = time.time()                     # wall time counts the warm start too
+
+    def elapsed_s(self) -> float:
+        return self.elapsed_before + time.time() - self.start
+
+    def __enter__(self):
+        self.previous_sigterm = signal.signal(signal.SIGTERM, _raise_interrupt)
+        self.log_file = open(self.log_path, "a", newline="")
+        self.writer = csv.writer(self.log_file)
+        if self.iteration == 0:
+            self.writer.writerow(LOG_COLUMNS)
+        return self
+
+    def log(self, row):
+        """One row of LOG_COLUMNS."""
+        self.writer.writerow(row)
+
+    def save(self):
+        self.log_file.flush()
+        save_checkpoint(self.checkpoint, self.model, self.optimizer, config=asdict(self.config),
+                        extension=self.extension, iteration=self.iteration, steps=self.steps,
+                        lr=self.lr, elapsed_s=self.elapsed_s())
+
+    def __exit__(self, kind, error, traceback):
+        try:
+            if kind is not None and issubclass(kind, KeyboardInterrupt):
+                self.save()
+                print(f"interrupted: checkpoint at iteration {self.iteration} in "
+                      f"{self.checkpoint}; go on with python train.py --resume "
+                      f"{self.checkpoint}", flush=True)
+        finally:
+            signal.signal(signal.SIGTERM, self.previous_sigterm)
+            self.log_file.close()
+        return False
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")          # SIGTERM saves like Ctrl-C
+
+
+def check_resume(state, config, extension: dict):
+    """ValueError unless state is a training checkpoint of config's settings (resume and
+    total_steps excepted) and of the same extension settings."""
+    if "optimizer" not in state:
+        raise ValueError(f"{config.resume}: a shipped policy, not a training checkpoint (no "
+                         "optimiser state)")
+    saved = {**state["config"], "resume": config.resume, "total_steps": config.total_steps}
+    differ = {k: (saved.get(k), v) for k, v in asdict(config).items() if saved.get(k) != v}
+    if differ or state.get("extension", {}) != extension:
+        raise ValueError(f"{config.resume} was trained with other settings (saved, given): "
+                         f"{differ}; resume with resume_config(path) or python train.py "
+                         "--resume PATH")
+
+
+def save_checkpoint(path, model, optimizer, **record):
+    """A training checkpoint: weights, optimiser, what rebuilds the network, both random-number
+    states and record (settings, progress); written atomically."""
+    agent.save_atomic({"model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                        **record, **agent.network_record(model),
+                        "torch_rng": torch.get_rng_state(), "numpy_rng": numpy_rng_state()}, path)
+
+
+def restore(state, model, optimizer):
+    """A training checkpoint's weights, optimiser and random-number states put back."""
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    torch.set_rng_state(state["torch_rng"])
+    np.random.set_state(numpy_rng_state(state["numpy_rng"]))
+
+
+def numpy_rng_state(saved=None):
+    """numpy's global RNG state as plain tensors and numbers (what weights_only loading accepts), or
+    back from them."""
+    if saved is None:
+        name, keys, position, has_gauss, gauss = np.random.get_state()
+        return {"name": name, "keys": torch.as_tensor(keys.astype(np.int64)),
+                "position": int(position), "has_gauss": int(has_gauss), "gauss": float(gauss)}
+    return (saved["name"], saved["keys"].numpy().astype(np.uint32), saved["position"],
+            saved["has_gauss"], saved["gauss"])
+
+
+def trim_log(csv_path, iteration):
+    """Keep the log's rows up to the checkpoint's iteration (atomically); none for a fresh run."""
+    if not os.path.exists(csv_path):
+        return
+    with open(csv_path, newline="") as f:
+        rows = [row for row in csv.reader(f)]
+    keep = [rows[0]] + [row for row in rows[1:] if row and int(row[0]) <= iteration] \
+        if iteration and rows else []
+    with open(csv_path + ".tmp", "w", newline="") as f:
+        csv.writer(f).writerows(keep)
+    os.replace(csv_path + ".tmp", csv_path)

@@ -1,0 +1,273 @@
+"""ROCK on paper, no simulator: its parameters, the motor model, the observation (paper Table 1),
+the projection angle (eq. 1-2), the reward, and the projection controller.
+
+    python -c "import robot; print(robot.projection_angle([0, 0, 0, 1], [1, 0]))"
+
+Body frame (shell.py): z is the motor axis w, x is u, y is v. The motor angle q is the pendulum's
+angle from u about w: the pendulum points along cos(q) u + sin(q) v. Everything here is a pure
+function of numbers, so it can be tested with hand-computed values, pasted into a notebook and run
+on the firmware's inputs; rock.py builds the robot from it in PyBullet (and re-exports its names:
+rock.RockParams is robot.RockParams).
+
+A controller is any callable obs (45,) -> action (1,) in [-1, 1] with an optional reset(); the
+action is the target motor velocity over ACTION_SCALE_RAD_S. The trained policy and the int8 model
+share it.
+"""
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+
+import shell
+
+ACTION_SCALE_RAD_S = 21.0
+"""An action of 1 is a target motor velocity of 21 rad/s (paper, section II-B-2)."""
+
+# paper Table 1: the 15 values of one step, in this order, each scaled then clipped to [-1, 1].
+OBS_SPEC = (
+    ("last_action", 1.0),
+    ("command_x", 1.0), ("command_y", 1.0),
+    ("quat_w", 1.0), ("quat_x", 1.0), ("quat_y", 1.0), ("quat_z", 1.0),
+    ("gyro_w_rad_s", 1 / 24), ("gyro_u_rad_s", 1 / 12), ("gyro_v_rad_s", 1 / 12),
+    ("motor_velocity_rad_s", 1 / 37.5),
+    ("sin_motor_angle", 1.0), ("cos_motor_angle", 1.0),
+    ("sin_projection_angle", 1.0), ("cos_projection_angle", 1.0),
+)
+OBS_HISTORY = 3
+"""Frames per observation, newest first: [frame(t), frame(t-1), frame(t-2)] (3 x 15 = 45)."""
+OBS_SIZE = len(OBS_SPEC) * OBS_HISTORY
+OBS_SCALES = np.array([scale for _, scale in OBS_SPEC])
+OBS_INDEX = {name: i for i, (name, _) in enumerate(OBS_SPEC)}       # name -> column, newest frame
+
+
+@dataclass
+class RockParams:
+    """Physical model. Defaults from the real robot's parts (docs/DESIGN.md)."""
+    shape: shell.ShellParams = field(default_factory=shell.ShellParams)
+    """Shape of the shell (the simulator collides with its convex hull; docs/DESIGN.md)."""
+    collision_resolution: tuple = (24, 8)
+    """(n_around, n_rings) of the coarser mesh whose hull the simulator collides with: 362 vertices,
+    at most 1.1 mm inside the fine shell's hull, 6x faster on rough ground than the fine hull."""
+    shell_wall_mass_kg: float = 0.172
+    """The two printed half-shells (86 g each), spread over the wall."""
+    core_mass_kg: float = 0.073
+    """Motor stator (37 g) and six LiPo cells (36 g), lumped as a solid sphere at the centre."""
+    core_radius_m: float = 0.025
+    """Radius of that lumped sphere (only its inertia depends on it)."""
+    pendulum_mass_kg: float = 0.1475
+    """Arm 7 g, lead 139 g, cap 1.5 g."""
+    pendulum_offset_m: float = 0.044
+    """Pendulum centre of mass from the motor axis."""
+    pendulum_radius_m: float = 0.015
+    """The lead treated as a solid sphere of this radius for the pendulum's own inertia."""
+    stall_torque_nm: float = 0.16
+    """Motor torque at full voltage and zero speed."""
+    no_load_speed_rad_s: float = 276.0
+    """Motor speed at full voltage and zero torque (2640 rpm)."""
+    velocity_gain_v_per_rad_s: float = 2.0
+    """kv of the velocity loop V = kv (w_des - w), volts per rad/s (robot: 2; randomised in
+    2..4)."""
+    voltage_limit_v: float = 15.0
+    """The velocity loop's voltage clip, volts."""
+    lateral_friction: float = 0.8
+    """Coulomb friction coefficient of the shell (the ground's is 1, PyBullet multiplies them)."""
+    rolling_friction: float = 0.0
+    """PyBullet rolling friction of the shell, metres."""
+    spinning_friction: float = 0.0
+    """PyBullet spinning (torsional) friction of the shell, metres."""
+    control_period_s: float = 0.012
+    """One environment step (paper's simulation: 12 ms, about 83 Hz)."""
+    physics_dt_s: float = 0.003
+    """One physics step; control_period_s must be a whole number of them."""
+    firmware_loop: bool = False
+    """Model the firmware's loop: the voltage law once per control step, from the motor speed read
+    at the step's start, applied action_delay_s later (False: the law at every physics step)."""
+    action_delay_s: float = 0.003
+    """With firmware_loop, sensing to action: the firmware's estimated 3.3-4 ms (firmware/README.md,
+    timing budget) on the 3 ms physics grid; randomised 0.5-2x with domain randomisation."""
+
+    def __post_init__(self):
+        shell.check_ranges(self, {
+            "shell_wall_mass_kg": (1e-3, 10.0), "core_mass_kg": (0.0, 10.0),
+            "core_radius_m": (0.0, 1.0), "pendulum_mass_kg": (1e-3, 10.0),
+            "pendulum_offset_m": (0.0, 1.0),
+            "pendulum_radius_m": (0.0, 1.0), "stall_torque_nm": (1e-4, 100.0),
+            "no_load_speed_rad_s": (1.0, 1e4), "velocity_gain_v_per_rad_s": (0.0, 100.0),
+            "voltage_limit_v": (0.1, 100.0), "lateral_friction": (0.0, 10.0),
+            "rolling_friction": (0.0, 1.0), "spinning_friction": (0.0, 1.0),
+            "control_period_s": (1e-4, 1.0), "physics_dt_s": (1e-5, 0.1)})
+        longest = self.control_period_s - self.physics_dt_s
+        shell.check_ranges(self, {"action_delay_s": (0.0, longest)})
+        self.substeps()
+
+    def substeps(self) -> int:
+        ratio = self.control_period_s / self.physics_dt_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"control_period_s={self.control_period_s} must be a whole number "
+                             f"(>= 1) of physics_dt_s={self.physics_dt_s}; the ratio is "
+                             f"{ratio:.6g}")
+        return int(round(ratio))
+
+
+@dataclass(frozen=True)
+class JumpManeuver:
+    """The jump (paper III-B): aim the pendulum at start_angle_rad, then volts for spin_s, then
+    coast.
+    Defaults: the best of `python examples/jump.py sweep`; generated into the firmware."""
+    volts: float = 15.0
+    """Open-loop motor voltage during the spin-up (the model's whole range)."""
+    spin_s: float = 0.36
+    """How long the voltage is applied."""
+    start_angle_rad: float = math.pi
+    """Pendulum angle from u when the spin-up starts."""
+
+
+def motor_torque(params: RockParams, target_rad_s, velocity_rad_s, gain=None) -> float:
+    """The authors' motor model: V = clip(kv (w_des - w), -15, 15); torque = stall (V/15 -
+    w/w_0)."""
+    gain = params.velocity_gain_v_per_rad_s if gain is None else gain
+    return volts_torque(params, gain * (target_rad_s - velocity_rad_s), velocity_rad_s)
+
+
+def volts_torque(params: RockParams, volts, velocity_rad_s) -> float:
+    """Motor torque at a commanded voltage (clipped to the limit) and speed: stall (V/15 -
+    w/w_0)."""
+    volts = min(max(volts, -params.voltage_limit_v), params.voltage_limit_v)
+    return params.stall_torque_nm * (volts / params.voltage_limit_v
+                                     - velocity_rad_s / params.no_load_speed_rad_s)
+
+
+def rotation_matrix(quat_xyzw) -> np.ndarray:
+    """Body-to-world rotation; its columns are u, v, w in the world frame."""
+    x, y, z, w = quat_xyzw
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def projection_angle(quat_xyzw, direction, motor_angle=None) -> float:
+    """Pendulum angle theta from u whose ground projection points along direction (paper eq.
+    1-2).
+
+    theta = atan2(u_x d_y - u_y d_x, v_y d_x - v_x d_y), plus pi when w_z < 0 (eq. 2). With
+    motor_angle, theta is unwrapped to the equivalent angle nearest it (the rotation the motor
+    should make). When the motor axis is horizontal (w_z = 0) every theta projects onto the line of
+    d and the sign flips: the singularity that stops a spherical shell (docs/DESIGN.md)."""
+    rotation = rotation_matrix(quat_xyzw)
+    u, v, w = rotation[:, 0], rotation[:, 1], rotation[:, 2]
+    dx, dy = direction
+    theta = math.atan2(u[0] * dy - u[1] * dx, v[1] * dx - v[0] * dy)
+    if w[2] < 0:
+        theta += math.pi
+    if motor_angle is not None:
+        theta = motor_angle + math.remainder(theta - motor_angle, 2 * math.pi)
+    return theta
+
+
+def observation_frame(last_action, command, quat_xyzw, gyro_body_rad_s, motor_angle,
+                      motor_velocity) -> np.ndarray:
+    """One frame of paper Table 1, scaled and clipped to [-1, 1], in OBS_SPEC order.
+
+    The quaternion is given as (w, x, y, z) with w >= 0 (q and -q are the same rotation)."""
+    x, y, z, w = quat_xyzw
+    if w < 0:
+        x, y, z, w = -x, -y, -z, -w
+    theta = projection_angle(quat_xyzw, command)
+    values = {"last_action": last_action, "command_x": command[0], "command_y": command[1],
+              "quat_w": w, "quat_x": x, "quat_y": y, "quat_z": z,
+              "gyro_w_rad_s": gyro_body_rad_s[2], "gyro_u_rad_s": gyro_body_rad_s[0],
+              "gyro_v_rad_s": gyro_body_rad_s[1], "motor_velocity_rad_s": motor_velocity,
+              "sin_motor_angle": math.sin(motor_angle), "cos_motor_angle": math.cos(motor_angle),
+              "sin_projection_angle": math.sin(theta), "cos_projection_angle": math.cos(theta)}
+    raw = np.array([values[name] for name, _ in OBS_SPEC])  # the order lives in OBS_SPEC only
+    return np.clip(raw * OBS_SCALES, -1.0, 1.0)
+
+
+def unit_command(direction) -> np.ndarray:
+    d = np.asarray(direction, dtype=float).reshape(-1)
+    norm = np.linalg.norm(d) if d.shape == (2,) and np.all(np.isfinite(d)) else 0.0
+    if norm < 1e-9:
+        raise ValueError(f"command direction {direction!r} must be a finite, non-zero 2-vector")
+    return d / norm
+
+
+def quat_from_matrix(rotation) -> list:
+    r = rotation
+    w = math.sqrt(max(0.0, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
+    x = math.copysign(math.sqrt(max(0.0, 1 + r[0, 0] - r[1, 1] - r[2, 2])) / 2, r[2, 1] - r[1, 2])
+    y = math.copysign(math.sqrt(max(0.0, 1 - r[0, 0] + r[1, 1] - r[2, 2])) / 2, r[0, 2] - r[2, 0])
+    z = math.copysign(math.sqrt(max(0.0, 1 - r[0, 0] - r[1, 1] + r[2, 2])) / 2, r[1, 0] - r[0, 1])
+    return [x, y, z, w]
+
+
+REWARD_WEIGHTS = {"direction": 100.0, "misalignment": -50.0, "regularise": 1.0, "action_rate": -1.0,
+                  "motor_velocity_rate": -0.1, "keep_rolling": 3.0}
+"""The authors' reward weights (each term is also multiplied by the control period)."""
+
+
+def reward_terms(velocity_xy, command, action, previous_action, motor_velocity,
+                 previous_motor_velocity, w_roll, weights, dt) -> dict:
+    """The authors' reward terms, each weight x term x control period."""
+    along = float(velocity_xy @ command)
+    across = float(velocity_xy @ np.array([-command[1], command[0]]))
+    rolling = min(abs(w_roll), 1.0)
+    raw = {"direction": min(along, 0.5), "misalignment": abs(across),
+           "regularise": math.exp(-4 * action ** 2),
+           "action_rate": (action - previous_action) ** 2 * rolling,
+           "motor_velocity_rate": (motor_velocity - previous_motor_velocity) ** 2 * rolling,
+           "keep_rolling": rolling}
+    return {name: weights[name] * value * dt for name, value in raw.items()}
+
+
+
+
+def reward_weights(text: str) -> dict:
+    """REWARD_WEIGHTS with the "name=value,..." overrides of text (TrainConfig.reward)."""
+    weights = dict(REWARD_WEIGHTS)
+    for item in filter(None, text.split(",")):
+        name, _, value = item.partition("=")
+        if name not in weights:
+            raise ValueError(f"reward term {name!r} is not one of {sorted(weights)}")
+        try:
+            weights[name] = float(value)
+        except ValueError:
+            raise ValueError(f"TrainConfig.reward: {item!r} must be name=number") from None
+        if not math.isfinite(weights[name]):
+            raise ValueError(f"TrainConfig.reward: {item!r} must be a finite number")
+    return weights
+
+
+
+
+def projection_error(obs) -> np.ndarray:
+    """wrap(theta - q) in [-pi, pi) for a batch of observations (B, OBS_SIZE), newest frame: the
+    angle the pendulum must still turn to reach the projection angle."""
+    obs, col = np.atleast_2d(obs), OBS_INDEX
+    motor = np.arctan2(obs[:, col["sin_motor_angle"]], obs[:, col["cos_motor_angle"]])  # (B,)
+    # (B,)
+    theta = np.arctan2(obs[:, col["sin_projection_angle"]], obs[:, col["cos_projection_angle"]])
+    return np.remainder(theta - motor + np.pi, 2 * np.pi) - np.pi
+
+
+class ProjectionController:
+    """Paper eq. 1-2 tracked by a PD loop on the angle error, as a target motor velocity.
+
+    From the observation alone: e = wrap(theta - q), action = (kp e + kd de/dt) / 21 rad/s,
+    clipped to [-1, 1]."""
+
+    def __init__(self, kp_rad_s_per_rad: float = 20.0, kd_rad_s_per_rad_s: float = 0.0,
+                 dt_s: float = 0.012):
+        self.kp, self.kd, self.dt = kp_rad_s_per_rad, kd_rad_s_per_rad_s, dt_s
+        shell.check_ranges(self, {"kp": (0.0, 1e4), "kd": (0.0, 1e4), "dt": (1e-5, 10.0)})
+        self.reset()
+
+    def reset(self):
+        self.previous_error = None
+
+    def __call__(self, obs) -> np.ndarray:
+        error = float(projection_error(np.asarray(obs, dtype=float))[0])
+        rate = 0.0 if self.previous_error is None \
+            else math.remainder(error - self.previous_error, 2 * math.pi) / self.dt
+        self.previous_error = error
+        target = self.kp * error + self.kd * rate
+        return np.array([np.clip(target / ACTION_SCALE_RAD_S, -1.0, 1.0)], dtype=np.float32)
