@@ -9,6 +9,7 @@ model_args: layer sizes, activation) and the observation definition it was train
 policy for another observation layout is refused instead of driving the robot with shuffled
 inputs. A shipped policy (ship) is a checkpoint without the optimiser and random-number state.
 """
+import hashlib
 import math
 import os
 
@@ -89,6 +90,15 @@ def mac_count(model: ActorCritic) -> int:
     return sum(m.in_features * m.out_features for m in linears)
 
 
+def weights_digest(model: nn.Module) -> str:
+    """SHA-256 of every parameter's name and float32 bytes: equal digests, equal networks."""
+    digest = hashlib.sha256()
+    for name, tensor in sorted(model.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().numpy().astype(np.float32).tobytes())
+    return digest.hexdigest()
+
+
 def network_record(model: ActorCritic) -> dict:
     """What rebuilds the network and checks its inputs (nanoGPT's model_args)."""
     return {"hidden": model.hidden, "activation": model.activation,
@@ -141,7 +151,7 @@ def ship(checkpoint, path=SHIPPED_POLICY) -> str:
     the optimiser and RNG state: what policies/ holds and load_policy reads. Written atomically."""
     state = load_checkpoint(checkpoint)
     keep = ("model", "hidden", "activation", "obs_spec", "obs_history", "config", "extension",
-            "iteration", "steps", "elapsed_s")
+            "iteration", "steps", "elapsed_s", "early_digest")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     save_atomic({key: state[key] for key in keep if key in state}, path)
     return path

@@ -19,6 +19,9 @@ import numpy as np
 import agent
 import torch
 
+EARLY_ITERATIONS = 2
+"""The weights after this many iterations are digested into the checkpoint (Run.early_digest): a
+test replays them to show that a run's command still trains what it trained."""
 LOG_COLUMNS = ["iteration", "steps", "steps_per_s", "sim_steps_per_s", "mean_return",
                "velocity_along_m_s", "policy_loss", "value_loss", "entropy", "lr", "std",
                "elapsed_s"]
@@ -32,6 +35,7 @@ class Run:
         self.config, self.extension = config, extension
         self.model, self.optimizer = model, optimizer
         self.iteration, self.steps, self.elapsed_before, self.lr = 0, 0, 0.0, config.learning_rate
+        self.early_digest = None
         if config.resume:
             state = agent.load_checkpoint(config.resume)
             check_resume(state, config, extension)
@@ -41,6 +45,7 @@ class Run:
                 raise ValueError(f"{config.resume} has already trained {self.steps} steps: give "
                                  f"total_steps above that to go on (it is {config.total_steps})")
             restore(state, model, optimizer)
+            self.early_digest = state.get("early_digest")
         os.makedirs(config.run_dir, exist_ok=True)
         self.checkpoint = os.path.join(config.run_dir, "checkpoint.pt")
         self.log_path = os.path.join(config.run_dir, "log.csv")
@@ -59,21 +64,24 @@ class Run:
         return self
 
     def log(self, row):
-        """One row of LOG_COLUMNS."""
+        """One row of LOG_COLUMNS, after each iteration."""
         self.writer.writerow(row)
+        if self.iteration == EARLY_ITERATIONS:
+            self.early_digest = agent.weights_digest(self.model)
 
     def save(self):
         self.log_file.flush()
         save_checkpoint(self.checkpoint, self.model, self.optimizer, config=asdict(self.config),
                         extension=self.extension, iteration=self.iteration, steps=self.steps,
-                        lr=self.lr, elapsed_s=self.elapsed_s())
+                        lr=self.lr, elapsed_s=self.elapsed_s(), early_digest=self.early_digest)
 
     def __exit__(self, kind, error, traceback):
         try:
             if kind is not None and issubclass(kind, KeyboardInterrupt):
                 self.save()
+                script = "recipe.py" if self.extension else "train.py"
                 print(f"interrupted: checkpoint at iteration {self.iteration} in "
-                      f"{self.checkpoint}; go on with python train.py --resume "
+                      f"{self.checkpoint}; go on with python {script} --resume "
                       f"{self.checkpoint}", flush=True)
         finally:
             signal.signal(signal.SIGTERM, self.previous_sigterm)
@@ -95,7 +103,7 @@ def check_resume(state, config, extension: dict):
     differ = {k: (saved.get(k), v) for k, v in asdict(config).items() if saved.get(k) != v}
     if differ or state.get("extension", {}) != extension:
         raise ValueError(f"{config.resume} was trained with other settings (saved, given): "
-                         f"{differ}; resume with resume_config(path) or python train.py "
+                         f"{differ}; resume with train.resume_config(path) or python train.py "
                          "--resume PATH")
 
 

@@ -146,23 +146,35 @@ class Recipe(train.Extension):
         return loss, True
 
 
-def main(argv=None):
+def _parser():
     cli = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                   formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     configs.add_config_flags(cli.add_argument_group("recipe"), RecipeConfig)
     configs.add_config_flags(cli.add_argument_group("PPO (train.py)"), train.TrainConfig)
-    args = vars(cli.parse_args(argv))
+    return cli
+
+
+def parse(argv=None, cli=None) -> tuple:
+    """(TrainConfig, RecipeConfig) of a recipe.py command line (argv: its words after recipe.py);
+    with --resume, the checkpoint's settings, which a given flag may not contradict."""
+    args = vars((cli or _parser()).parse_args(argv))
     names = set(RecipeConfig.__dataclass_fields__)
     recipe_args = {k: v for k, v in args.items() if k in names}
+    config = train.config_from_args({k: v for k, v in args.items() if k not in names})
+    if config.resume:
+        saved = agent.load_checkpoint(config.resume).get("extension", {})
+        clash = {k: (v, saved.get(k)) for k, v in recipe_args.items() if saved.get(k) != v}
+        if clash:
+            raise ValueError(f"--resume: the checkpoint's recipe differs (given, saved): {clash}")
+        recipe_args = saved
+    return config, RecipeConfig(**recipe_args)
+
+
+def main(argv=None):
+    cli = _parser()
     try:
-        config = train.config_from_args({k: v for k, v in args.items() if k not in names})
-        if config.resume:
-            saved = agent.load_checkpoint(config.resume).get("extension", {})
-            clash = {k: (v, saved.get(k)) for k, v in recipe_args.items() if saved.get(k) != v}
-            if clash:
-                cli.error(f"--resume: the checkpoint's recipe differs (given, saved): {clash}")
-            recipe_args = saved
-        return train.train(config, Recipe(RecipeConfig(**recipe_args), config))
+        config, recipe_config = parse(argv, cli)
+        return train.train(config, Recipe(recipe_config, config))
     except ValueError as error:
         cli.error(str(error))
 

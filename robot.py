@@ -113,7 +113,7 @@ class RockParams:
 class JumpManeuver:
     """The jump (paper III-B): aim the pendulum at start_angle_rad, then volts for spin_s, then
     coast.
-    Defaults: the best of `python examples/jump.py sweep`; generated into the firmware."""
+    Defaults: the best of `python examples/jump.py --sweep`; generated into the firmware."""
     volts: float = 15.0
     """Open-loop motor voltage during the spin-up (the model's whole range)."""
     spin_s: float = 0.36

@@ -1,6 +1,6 @@
 """ROCK in PyBullet as a Gymnasium environment.
 
-    python -c "import rock; e = rock.RockEnv(); e.reset(seed=0); print(e.step([0.5])[4])"
+    python -c "import rock; e = rock.RockEnv(coast_steps=0); e.reset(seed=0); print(e.step([0.5])[4])"
 
 The robot on paper (parameters, motor model, observation, reward, projection controller) is
 robot.py; its names are re-exported here, so rock.RockParams is robot.RockParams. This module builds
@@ -24,7 +24,8 @@ import shell
 from robot import (ACTION_SCALE_RAD_S, OBS_HISTORY, OBS_INDEX, OBS_SCALES, OBS_SIZE,  # noqa: F401
                    OBS_SPEC, REWARD_WEIGHTS, JumpManeuver, ProjectionController, RockParams,
                    motor_torque, observation_frame, projection_angle, projection_error,
-                   quat_from_matrix, reward_terms, rotation_matrix, unit_command, volts_torque)
+                   quat_from_matrix, reward_terms, reward_weights, rotation_matrix, unit_command,
+                   volts_torque)
 
 
 @dataclass

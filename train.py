@@ -270,9 +270,9 @@ PROGRESS = ("columns: iteration/of | environment steps | steps/s overall (rollou
             "the command in the rollout | action std | learning rate | time left")
 
 
-def train(config: TrainConfig, extension: Extension | None = None) -> dict:
+def train(config: TrainConfig, extension: Extension | None = None, stop_after: int = 0) -> dict:
     """Trains, printing one line per iteration; returns the final figures and the checkpoint
-    path."""
+    path. stop_after > 0 stops after that many iterations (a test replays a run's first ones)."""
     extension = extension or Extension()
     random.seed(config.seed)                       # everything seeded in one place
     np.random.seed(config.seed)
@@ -293,7 +293,7 @@ def train(config: TrainConfig, extension: Extension | None = None) -> dict:
                 run.steps += warm_steps
             iterations = run.iteration + math.ceil(max(0, config.total_steps - run.steps) / batch)
             print(PROGRESS, flush=True)
-            while run.iteration < iterations:
+            while run.iteration < (min(iterations, stop_after) if stop_after else iterations):
                 t0 = time.time()
                 buf, obs, finished = collect_rollout(model, envs, obs, config.steps_per_env)
                 t_sim = time.time() - t0

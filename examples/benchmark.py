@@ -3,7 +3,7 @@
     python examples/benchmark.py       # single-robot speed, then the two ways to use both cores
 
 The bound: the same robot, terrain and sub-steps, with only stepSimulation called (no motor model,
-no observation, no reward). Their ratio is what our Python costs on top of the physics.
+no observation, no reward). Their ratio is what the Python around the physics costs.
 """
 import multiprocessing
 import time

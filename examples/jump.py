@@ -114,6 +114,8 @@ if __name__ == "__main__":
     args = parser.parse_args()
     examples.script_backend()
     if args.sweep:
-        sweep(seed=args.seed)
+        for row in sweep(seed=args.seed):
+            keys = ("spin_s", "start_angle_rad", "airborne_ms", "apex_clearance_m")
+            print({k: row[k] for k in keys})
     else:
         run(seed=args.seed, out_dir=examples.DOCS if args.docs else args.out_dir)
