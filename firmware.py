@@ -79,8 +79,9 @@ def selftest_inputs(count=4) -> np.ndarray:
 def files(model_bytes, int8, ops, arena, tests, outputs, source="(bytes)",
           station_mac="FF:FF:FF:FF:FF:FF") -> dict:
     """path under firmware/ -> text: rock/model_data.cc (the model as a C array) and
-    libraries/rock_core/src/rock_config.h (observation, quantisation from int8's scales and zero points, ops,
-    arena, the boot self-test's int8 inputs and expected outputs, motor, controller, jump)."""
+    libraries/rock_core/src/rock_config.h (observation, quantisation from int8's scales and zero
+    points, ops, arena, the boot self-test's int8 inputs and expected outputs, motor, controller,
+    jump)."""
     mac = parse_mac(station_mac)
     unknown = [op for op in ops if op not in RESOLVER_CALLS]
     if unknown:

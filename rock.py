@@ -1,6 +1,6 @@
 """ROCK in PyBullet as a Gymnasium environment.
 
-    python -c "import rock; e = rock.RockEnv(coast_steps=0); e.reset(seed=0); print(e.step([0.5])[4])"
+    python -c "import rock; e = rock.RockEnv(coast_steps=0); e.reset(seed=0); print(e.step([1])[4])"
 
 The robot on paper (parameters, motor model, observation, reward, projection controller) is
 robot.py; its names are re-exported here, so rock.RockParams is robot.RockParams. This module builds

@@ -26,7 +26,8 @@ def harness(tmp_path_factory):
                     os.path.join(ROOT, "tests", "firmware_harness.cpp"), "-o", binary], check=True)
 
     def run(lines):
-        out = subprocess.run([binary], input="\n".join(lines) + "\n", capture_output=True, text=True, check=True)
+        out = subprocess.run([binary], input="\n".join(lines) + "\n", capture_output=True,
+                             text=True, check=True)
         return out.stdout.splitlines()
     return run
 
@@ -37,19 +38,21 @@ def random_states(n, seed=0):
     quats /= np.linalg.norm(quats, axis=1, keepdims=True)           # (w, x, y, z), either sign of w
     angles = rng.uniform(-np.pi, np.pi, n)
     return [dict(last_action=rng.uniform(-1, 1), command=(math.cos(a), math.sin(a)), quat_wxyz=q,
-                 gyro=rng.uniform(-60, 60, 3), motor_angle=rng.uniform(-30, 30), motor_velocity=rng.uniform(-80, 80))
+                 gyro=rng.uniform(-60, 60, 3), motor_angle=rng.uniform(-30, 30),
+                 motor_velocity=rng.uniform(-80, 80))
             for q, a in zip(quats, angles)]
 
 
 def line(s):
-    values = [s["last_action"], *s["command"], *s["quat_wxyz"], *s["gyro"], s["motor_angle"], s["motor_velocity"]]
+    values = [s["last_action"], *s["command"], *s["quat_wxyz"], *s["gyro"], s["motor_angle"],
+              s["motor_velocity"]]
     return " ".join(f"{v:.9g}" for v in values)
 
 
 def python_frame(s):
     w, x, y, z = s["quat_wxyz"]
-    return rock.observation_frame(s["last_action"], s["command"], (x, y, z, w), s["gyro"], s["motor_angle"],
-                                  s["motor_velocity"])
+    return rock.observation_frame(s["last_action"], s["command"], (x, y, z, w), s["gyro"],
+                                  s["motor_angle"], s["motor_velocity"])
 
 
 def test_observation_frame_equals_the_simulators(harness):
@@ -69,7 +72,8 @@ def test_observation_frame_equals_the_simulators(harness):
 
 
 def test_a_wrong_sign_would_be_caught(harness):
-    # What the authors' firmware got wrong: the sine of the projection angle. A flipped sign is far over 1e-5.
+    # What the authors' firmware got wrong: the sine of the projection angle. A flipped sign is far
+    # over 1e-5.
     s = random_states(1, seed=3)[0]
     values = np.array(harness(["F " + line(s)])[0].split(), dtype=float)
     expected = python_frame(s)
@@ -89,7 +93,8 @@ def test_history_is_newest_first_like_the_env(harness):
 def test_quantisation_rounds_and_clamps_like_deploy(harness):
     scale, zero_point = float(np.float32(1 / 127.5)), -1
     # float32 values (what the firmware holds), printed with 9 digits so that they reach C unchanged
-    xs = np.concatenate([np.linspace(-1.2, 1.2, 501), (np.arange(-130, 130) + 0.5) * scale, [-5.0, 5.0]])
+    xs = np.concatenate([np.linspace(-1.2, 1.2, 501), (np.arange(-130, 130) + 0.5) * scale,
+                         [-5.0, 5.0]])
     xs = xs.astype(np.float32)
     out = harness([f"Q {scale:.9g} {zero_point} {float(x):.9g}" for x in xs])
     assert [int(v) for v in out] == deploy.quantize(xs, scale, zero_point).tolist()
@@ -130,8 +135,9 @@ def crc8(data):
 
 
 def pack(mode, dx, dy, seq):
-    body = bytes([ord("R"), ord("K"), 1, mode]) + int(round(dx * 32767)).to_bytes(2, "little", signed=True) \
-        + int(round(dy * 32767)).to_bytes(2, "little", signed=True) + bytes([seq])
+    def int16(value):
+        return int(round(value * 32767)).to_bytes(2, "little", signed=True)
+    body = bytes([ord("R"), ord("K"), 1, mode]) + int16(dx) + int16(dy) + bytes([seq])
     return body + bytes([crc8(body)])
 
 
@@ -139,7 +145,8 @@ def test_packets_valid_accepted_invalid_rejected(harness):
     valid = pack(2, 0.6, -0.8, 7)
     accepted = harness([f"P {valid.hex()}"])[0].split()
     assert accepted[0] == "1" and accepted[1] == "2" and accepted[4] == "7"
-    assert float(accepted[2]) == pytest.approx(0.6, abs=1e-4) and float(accepted[3]) == pytest.approx(-0.8, abs=1e-4)
+    assert float(accepted[2]) == pytest.approx(0.6, abs=1e-4)
+    assert float(accepted[3]) == pytest.approx(-0.8, abs=1e-4)
     corrupted = []
     for i in range(len(valid)):
         for flip in (0x01, 0x80, 0xFF):
@@ -153,7 +160,8 @@ def test_packets_valid_accepted_invalid_rejected(harness):
 
 def test_packet_parser_survives_random_bytes(harness):
     rng = np.random.default_rng(5)
-    packets = [rng.integers(0, 256, rng.integers(0, 40)).astype(np.uint8).tobytes() for _ in range(20000)]
+    packets = [rng.integers(0, 256, rng.integers(0, 40)).astype(np.uint8).tobytes()
+               for _ in range(20000)]
     packets += [b"RK\x01" + rng.integers(0, 256, 7).astype(np.uint8).tobytes() for _ in range(5000)]
     out = harness([f"P {(p.hex() or '-')}" for p in packets])
     assert len(out) == len(packets)                              # no crash, one answer each
@@ -171,12 +179,15 @@ def test_committed_config_holds_the_shipped_models_parameters():
     config, text = defines(os.path.join(CORE, "rock_config.h"))
     assert text.startswith("// generated by deploy.firmware_files from rock_policy_int8.tflite")
     model = deploy.Int8Policy(deploy.SHIPPED_MODEL)
-    assert float(config["ROCK_INPUT_SCALE"].rstrip("f")) == pytest.approx(model.input_scale, rel=1e-7)
+    assert float(config["ROCK_INPUT_SCALE"].rstrip("f")) == pytest.approx(model.input_scale,
+                                                                         rel=1e-7)
     assert int(config["ROCK_INPUT_ZERO_POINT"]) == model.input_zero_point
-    assert float(config["ROCK_OUTPUT_SCALE"].rstrip("f")) == pytest.approx(model.output_scale, rel=1e-7)
+    assert float(config["ROCK_OUTPUT_SCALE"].rstrip("f")) == pytest.approx(model.output_scale,
+                                                                          rel=1e-7)
     assert int(config["ROCK_OUTPUT_ZERO_POINT"]) == model.output_zero_point
     scales = re.search(r"ROCK_OBS_SCALE\[ROCK_OBS_FRAME\] = \{(.*)\};", text).group(1)
-    assert [float(s.rstrip("f")) for s in scales.split(", ")] == [scale for _, scale in rock.OBS_SPEC]
+    observed = [float(s.rstrip("f")) for s in scales.split(", ")]
+    assert observed == [scale for _, scale in rock.OBS_SPEC]
     cc = open(os.path.join(ROOT, "firmware", "rock", "model_data.cc")).read()
     assert f"g_rock_model_len = {len(model.model_bytes)};" in cc
     assert cc.count("0x") == len(model.model_bytes)
