@@ -222,7 +222,6 @@ def firmware_files(model_bytes, source="(bytes)", station_mac="FF:FF:FF:FF:FF:FF
                    arena=None) -> dict:
     """firmware.files of a model: its quantisation, ops and arena read from it, and the boot
     self-test's expected outputs from the host's TFLM."""
-    firmware.parse_mac(station_mac)                        # every input checked first
     int8 = Int8Policy(model_bytes)
     arena = arena or arena_bytes(model_bytes)
     ops = model_ops(model_bytes)

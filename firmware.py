@@ -148,20 +148,20 @@ def secrets_file(robot_mac, existing=None) -> str:
     return "\n".join(lines)
 
 
-def write_together(files: dict) -> list:
+def write_together(contents: dict) -> list:
     """Writes {path: text or bytes} as one unit: every file goes to a temporary beside it first, and
     only when all are written are they renamed into place (a failure leaves the old set)."""
     temporary = []
     try:
-        for path, data in files.items():
+        for path, data in contents.items():
             os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
             with open(f"{path}.tmp", "wb") as f:
                 temporary.append(f"{path}.tmp")
                 f.write(data.encode() if isinstance(data, str) else data)
-        for path in files:
+        for path in contents:
             os.replace(f"{path}.tmp", path)
     finally:
         for tmp in temporary:
             if os.path.exists(tmp):
                 os.remove(tmp)
-    return list(files)
+    return list(contents)
