@@ -37,16 +37,17 @@ class TaskConfig:
     """Domain randomisation: friction 0.1-1, mass shift sigma 30 g, centre-of-mass shift sigma 1 cm,
     kv 2-4."""
     episode_s: float = 10.0
-    """Episode length: step() reports truncated=True after round(episode_s / control period)
-    steps."""
+    """Episode length: step() reports truncated=True after round(episode_s / control period)."""
     command_period_s: tuple = (3.0, 5.0)
     """The command is resampled after a uniform time in this range; None keeps it (set_command)."""
     command_mode: str = "direction"
     """"direction": a random unit vector resampled every command_period_s (the authors').
-    "waypoints": the direction from the robot to a random target point, recomputed every step, with
-    a new target once the robot is within waypoint_radius_m (what the rectangle's operator does)."""
+    "waypoints": towards a random target point, recomputed every step, a new target once within
+    waypoint_radius_m (the rectangle's corner operator). "tape": towards the point tape_lookahead_m
+    beyond the robot on a tape laid from it in a random direction every command_period_s."""
     waypoint_distance_m: tuple = (1.0, 3.0)
     waypoint_radius_m: float = 0.2
+    tape_lookahead_m: float = 0.4
     coast_steps: int = 100
     """Of every coast_period steps, the first coast_steps force the action to 0; 0: off."""
     coast_period: int = 400
@@ -59,13 +60,14 @@ class TaskConfig:
     def __post_init__(self):
         if self.terrain not in ("flat", "rough"):
             raise ValueError(f"terrain={self.terrain!r} must be 'flat' or 'rough'")
-        if self.command_mode not in ("direction", "waypoints"):
-            raise ValueError(f"command_mode={self.command_mode!r} must be 'direction' or "
-                             "'waypoints'")
+        if self.command_mode not in ("direction", "waypoints", "tape"):
+            raise ValueError(f"command_mode={self.command_mode!r} must be 'direction', "
+                             "'waypoints' or 'tape'")
         shell.check_ranges(self, {"episode_s": (0.012, 1e5), "coast_steps": (0, 1e9),
                                   "coast_period": (1, 1e9), "max_lean_deg": (0.0, 90.0),
                                   "terrain_size_m": (1.5, 100.0),
-                                  "waypoint_radius_m": (0.01, 10.0)})
+                                  "waypoint_radius_m": (0.01, 10.0),
+                                  "tape_lookahead_m": (0.01, 10.0)})
         if set(self.reward_weights) != set(REWARD_WEIGHTS):
             raise ValueError(f"reward_weights has {sorted(self.reward_weights)}; it needs exactly "
                              f"{sorted(REWARD_WEIGHTS)}")
@@ -247,7 +249,9 @@ class RockEnv(gymnasium.Env):
         self.command = command
         self.steps = 0
         self.next_command_step = self._command_interval(rng)
-        self.waypoint = None
+        self.waypoint = self.tape = None
+        if self.task.command_mode == "tape" and "command" not in options:
+            self.tape = np.asarray(position[:2]), self.command
         if self.task.command_mode == "waypoints" and "command" not in options:
             self._next_waypoint(np.asarray(position[:2]), rng)
             self.next_command_step = None
@@ -281,7 +285,11 @@ class RockEnv(gymnasium.Env):
                          f"{attempts} tries; use shorter waypoint_distance_m or a larger terrain")
 
     def _follow_waypoint(self, position_xy):
-        if np.linalg.norm(self.waypoint - position_xy) < self.task.waypoint_radius_m:
+        if self.tape:               # the tape's point tape_lookahead_m beyond the robot's
+            start, along = np.asarray(self.tape[0]), self.tape[1]
+            ahead = (position_xy - start) @ along + self.task.tape_lookahead_m
+            self.command = unit_command(start + ahead * along - position_xy)
+        elif np.linalg.norm(self.waypoint - position_xy) < self.task.waypoint_radius_m:
             self._next_waypoint(position_xy, self.np_random)
         else:
             self.command = unit_command(self.waypoint - position_xy)
@@ -335,7 +343,8 @@ class RockEnv(gymnasium.Env):
             angle = self.np_random.uniform(-np.pi, np.pi)
             self.command = np.array([np.cos(angle), np.sin(angle)])
             self.next_command_step = self._command_interval(self.np_random)
-        if self.waypoint is not None:
+            self.tape = self.tape and (self._state.position[:2], self.command)   # a new tape
+        if self.waypoint is not None or self.tape:
             position = p.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)[0]
             self._follow_waypoint(np.asarray(position[:2]))
         previous_action, previous_motor_velocity = self.last_action, self.last_motor_velocity
@@ -401,8 +410,7 @@ class RockEnv(gymnasium.Env):
         self._state = self.state()
 
     def _keep_on_terrain(self, state: State):
-        """Rough terrain: a robot within 0.3 m of the edge is put back near the centre, as
-        it was."""
+        """Rough terrain: a robot within 0.3 m of the edge is put back at the centre, as it was."""
         half = 0.5 * self.task.terrain_size_m - 0.3
         x, y, z = state.position
         if self.task.terrain == "rough" and max(abs(x), abs(y)) > half:

@@ -41,8 +41,8 @@ class TrainConfig:
     terrains: str = "rough,flat"
     """Comma-separated terrains ("rough", "flat"), given to the robots in turn."""
     command_modes: str = "direction"
-    """Comma-separated command modes ("direction": the authors' random directions; "waypoints":
-    heading for random points, as the rectangle's operator does), given to the robots in turn."""
+    """Comma-separated command modes ("direction": the authors' random directions; "waypoints",
+    "tape": the rectangle's two operators on random courses), given to the robots in turn."""
     coast: bool = True
     """Force the action to 0 for 100 of every 400 steps, as the authors trained."""
     randomize: bool = True
@@ -100,7 +100,7 @@ class TrainConfig:
             "entropy_coef": (0.0, 1.0), "max_grad_norm": (1e-6, 1e6), "init_std": (1e-3, 10.0),
             "checkpoint_every": (1, 1e9)})
         for name, allowed in (("terrains", ("flat", "rough")),
-                              ("command_modes", ("direction", "waypoints"))):
+                              ("command_modes", ("direction", "waypoints", "tape"))):
             bad = [item for item in getattr(self, name).split(",") if item not in allowed]
             if bad:
                 raise ValueError(f"TrainConfig.{name} = {getattr(self, name)!r}: {bad} not in "

@@ -312,6 +312,29 @@ def test_rough_resets_reuse_one_height_field_and_do_not_grow():
     env.close()
 
 
+def test_tape_commands_point_ahead_on_the_tape_and_a_new_tape_is_laid_on_resampling():
+    env = rock.RockEnv(terrain="flat", command_mode="tape", coast_steps=0,
+                       command_period_s=(0.12, 0.12), tape_lookahead_m=0.5)
+    try:
+        obs, info = env.reset(seed=4)
+        start, along = env.tape
+        np.testing.assert_allclose(start, info["position"][:2])
+        np.testing.assert_allclose(along, info["command"])      # laid along the first command
+        for _ in range(5):                                      # resampled after 10 steps
+            obs, _, _, _, info = env.step(np.array([1.0]))
+            position = np.asarray(info["position"][:2])
+            ahead = start + ((position - start) @ along + 0.5) * along
+            towards = (ahead - position) / np.linalg.norm(ahead - position)
+            np.testing.assert_allclose(info["command"], towards, atol=1e-9)
+            np.testing.assert_allclose(obs[1:3], towards, atol=1e-6)
+        for _ in range(10):
+            obs, _, _, _, info = env.step(np.array([1.0]))
+        assert not np.array_equal(env.tape[1], along)           # a new tape, a new direction
+        assert np.linalg.norm(env.tape[0] - info["position"][:2]) < 0.05   # laid from the robot
+    finally:
+        env.close()
+
+
 def test_impossible_waypoints_raise_instead_of_looping():
     with pytest.raises(ValueError, match="waypoint_distance_m"):
         rock.RockEnv(command_mode="waypoints", waypoint_distance_m=(10, 20))
