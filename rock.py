@@ -21,11 +21,11 @@ import numpy as np
 import pybullet as p
 
 import shell
-from robot import (ACTION_SCALE_RAD_S, OBS_HISTORY, OBS_INDEX, OBS_SCALES, OBS_SIZE,  # noqa: F401
-                   OBS_SPEC, REWARD_WEIGHTS, JumpManeuver, ProjectionController, RockParams,
-                   motor_torque, observation_frame, projection_angle, projection_error,
-                   quat_from_matrix, reward_terms, reward_weights, rotation_matrix, unit_command,
-                   volts_torque)
+from robot import (ACTION_SCALE_RAD_S, DRIFT_TIME_S, OBS_HISTORY, OBS_INDEX,  # noqa: F401
+                   OBS_SCALES, OBS_SIZE, OBS_SPEC, REWARD_WEIGHTS, JumpManeuver,
+                   ProjectionController, RockParams, motor_torque, observation_frame,
+                   projection_angle, projection_error, quat_from_matrix, reward_terms,
+                   reward_weights, rotation_matrix, unit_command, volts_torque)
 
 
 @dataclass
@@ -196,10 +196,9 @@ class RockEnv(gymnasium.Env):
             linkInertialFramePositions=[pendulum_com.tolist()],
             linkInertialFrameOrientations=[[0, 0, 0, 1]], linkParentIndices=[0],
             linkJointTypes=[p.JOINT_REVOLUTE], linkJointAxis=[[0, 0, 1]], physicsClientId=cid)
-        p.changeDynamics(self.robot, -1, lateralFriction=friction,
-                         rollingFriction=prm.rolling_friction,
-                         spinningFriction=prm.spinning_friction, linearDamping=0.0,
-                         angularDamping=0.0,
+        p.changeDynamics(self.robot, -1, lateralFriction=friction, linearDamping=0.0,
+                         rollingFriction=prm.rolling_friction, angularDamping=0.0,
+                         spinningFriction=prm.spinning_friction,
                          localInertiaDiagonal=self.shell_inertia.tolist(), physicsClientId=cid)
         # PyBullet's joint-speed clamp (100 rad/s) stays: raised, the spinning pendulum blew the
         # simulation up above about 150 rad/s at every physics step tried (docs/DESIGN.md, jumping).
@@ -211,8 +210,7 @@ class RockEnv(gymnasium.Env):
 
     def _random_pose(self, rng, position_xy, yaw=None):
         """Lying on its side (motor axis horizontal), rolled randomly, leaned 0..max_lean about a
-        horizontal axis. yaw (rad) fixes the rolling direction: the motor axis is
-        (-sin yaw, cos yaw, 0)."""
+        horizontal axis. yaw (rad) sets the rolling direction: motor axis (-sin yaw, cos yaw, 0)."""
         roll = shell.rotation([0, 0, 1], rng.uniform(0, 2 * np.pi))
         side = shell.rotation([1, 0, 0], -np.pi / 2) @ roll
         yaw = rng.uniform(0, 2 * np.pi) if yaw is None else float(yaw)
@@ -256,7 +254,7 @@ class RockEnv(gymnasium.Env):
             self._next_waypoint(np.asarray(position[:2]), rng)
             self.next_command_step = None
         self.last_action = 0.0
-        self.last_motor_velocity = self.volts = 0.0
+        self.last_motor_velocity, self.volts, self.mean_velocity = 0.0, 0.0, np.zeros(2)
         self._state = self.state()
         self.history = [self._frame(self._state, rotation_matrix(self._state.quat))] * OBS_HISTORY
         return self._observation(), self._info({})
@@ -369,11 +367,13 @@ class RockEnv(gymnasium.Env):
 
     def _reward(self, state: State, rotation, action, previous_action,
                 previous_motor_velocity) -> dict:
-        """The authors' reward terms (reward_terms) for the step that led to state."""
+        """The reward terms (reward_terms) for the step that led to state."""
+        velocity, dt = np.asarray(state.linear[:2]), self.params.control_period_s
+        self.mean_velocity += min(1.0, dt / DRIFT_TIME_S) * (velocity - self.mean_velocity)
         w_roll = float(rotation[:, 2] @ np.asarray(state.angular))
-        return reward_terms(np.asarray(state.linear[:2]), self.command, action, previous_action,
-                            state.motor_velocity, previous_motor_velocity, w_roll,
-                            self.task.reward_weights, self.params.control_period_s)
+        return reward_terms(velocity, self.command, action, previous_action, state.motor_velocity,
+                            previous_motor_velocity, w_roll, self.task.reward_weights, dt,
+                            self.mean_velocity)
 
     def _terminated(self, state: State) -> str:
         """Why the episode must end now (the simulation blew up), or "" to go on."""

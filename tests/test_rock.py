@@ -101,6 +101,27 @@ def test_reward_terms_by_hand():
         np.array([2.0, 0.0]), np.array([1.0, 0.0]), 0, 0, 0, 0, 0, weights, 0.012
     )
     assert fast["direction"] == pytest.approx(100 * 0.5 * 0.012)         # capped at 0.5 m/s
+    assert terms["drift"] == 0.0                                      # not the authors': off
+    weights = rock.reward_weights("drift=-200")
+    drifting = rock.reward_terms(np.array([0.3, 0.4]), np.array([1.0, 0.0]), 0, 0, 0, 0, 0,
+                                 weights, 0.012, mean_velocity_xy=np.array([0.3, -0.1]))
+    assert drifting["drift"] == pytest.approx(-200 * 0.1 * 0.012)     # the averaged sideways part
+
+
+def test_drift_averages_the_velocity_over_drift_time():
+    env = rock.RockEnv(terrain="flat", coast_steps=0,
+                       reward_weights=rock.reward_weights("drift=-200"))
+    try:
+        env.reset(seed=2)
+        mean, alpha = np.zeros(2), 0.012 / rock.DRIFT_TIME_S
+        for _ in range(50):
+            _, _, _, _, info = env.step([1.0])
+            mean += alpha * (np.asarray(info["velocity"][:2]) - mean)
+        np.testing.assert_allclose(env.mean_velocity, mean, atol=1e-12)
+        normal = np.array([-info["command"][1], info["command"][0]])
+        assert info["reward_terms"]["drift"] == pytest.approx(-200 * abs(mean @ normal) * 0.012)
+    finally:
+        env.close()
 
 
 def test_same_seed_same_trajectory_and_obs_matches_state():
