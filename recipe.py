@@ -26,6 +26,8 @@ import rock
 import shell
 import train
 
+GYRO_W = rock.OBS_INDEX["gyro_w_rad_s"]          # newest frame's rolling rate about the motor axis
+
 
 @dataclass
 class RecipeConfig:
@@ -43,6 +45,9 @@ class RecipeConfig:
     """The imitation weight at the last iteration as a fraction of imitation_coef (linear); 0-1."""
     imitation_rough: float = 1.0
     """The imitation weight on rough-ground robots as a fraction of the flat ones'; 0-1."""
+    imitation_min_roll_rad_s: float = 0.0
+    """Imitate only in states rolling at least this fast about the motor axis (|gyro_w|): the
+    teacher's own regime (its median: 7 rad/s on flat ground, 0.8 on rough); 0: in every state."""
     teacher_ramp_rad: float = 0.5
     """Width of the ramp that replaces the teacher's jump at an error of +-pi; 0 keeps the jump."""
     critic_warmup_iterations: int = 0
@@ -54,6 +59,7 @@ class RecipeConfig:
             "warm_start_steps": (0, 1e9), "warm_start_noise": (0.0, 2.0),
             "imitation_coef": (0.0, 100.0),
             "imitation_end": (0.0, 1.0), "imitation_rough": (0.0, 1.0),
+            "imitation_min_roll_rad_s": (0.0, 24.0),
             "teacher_ramp_rad": (0.0, np.pi), "critic_warmup_iterations": (0, 1e6)})
 
 
@@ -139,6 +145,9 @@ class Recipe(train.Extension):
         if c.imitation_coef:
             teacher = torch.as_tensor(projection_actions(batch["obs"].numpy(), c.teacher_ramp_rad))
             squared = ((mean.clamp(-1, 1) - teacher) ** 2).squeeze(-1)                     # (B,)
+            if c.imitation_min_roll_rad_s:
+                roll = batch["obs"][:, GYRO_W].abs() / rock.OBS_SCALES[GYRO_W]           # (B,)
+                squared = squared * (roll >= c.imitation_min_roll_rad_s)
             weight = imitation_weight(c, iteration, iterations)
             loss = loss + weight * (self.robot_weights[batch["robot"]] * squared).mean()
         if iteration < c.critic_warmup_iterations:  # the critic alone; the actor keeps its cloning
