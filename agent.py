@@ -45,22 +45,25 @@ class ActorCritic(nn.Module):
     the policy."""
 
     def __init__(self, obs_size=rock.OBS_SIZE, hidden=(512, 256, 128), activation="relu",
-                 init_std=1.0):
+                 init_std=1.0, critic_extra=0):
         super().__init__()
 
-        def mlp():
-            layers, size = [], obs_size
+        def mlp(size):
+            layers = []
             for width in hidden:
                 layers += [nn.Linear(size, width), ACTIVATIONS[activation]()]
                 size = width
             return nn.Sequential(*layers, nn.Linear(size, 1))
 
-        self.actor, self.critic = mlp(), mlp()
+        # critic_extra > 0: the critic also sees that many privileged values after the observation
+        self.actor, self.critic = mlp(obs_size), mlp(obs_size + critic_extra)
         self.log_std = nn.Parameter(torch.full((1,), math.log(init_std)))
         self.hidden, self.activation = tuple(hidden), activation
+        self.obs_size, self.critic_extra = obs_size, critic_extra
 
     def forward(self, obs):
-        return self.actor(obs), self.critic(obs).squeeze(-1)                      # (B, 1), (B,)
+        """obs (B, obs_size + critic_extra): the actor reads the observation part only."""
+        return self.actor(obs[..., :self.obs_size]), self.critic(obs).squeeze(-1)  # (B, 1), (B,)
 
 
 class PolicyController:
@@ -102,7 +105,8 @@ def weights_digest(model: nn.Module) -> str:
 def network_record(model: ActorCritic) -> dict:
     """What rebuilds the network and checks its inputs (nanoGPT's model_args)."""
     return {"hidden": model.hidden, "activation": model.activation,
-            "obs_spec": [list(item) for item in rock.OBS_SPEC], "obs_history": rock.OBS_HISTORY}
+            "critic_extra": model.critic_extra, "obs_spec": [list(item) for item in rock.OBS_SPEC],
+            "obs_history": rock.OBS_HISTORY}
 
 
 def save_atomic(state, path):
@@ -141,7 +145,8 @@ def load_policy(path=SHIPPED_POLICY) -> PolicyController:
     """A controller from a checkpoint or shipped policy; the network is rebuilt from what it
     stores."""
     state = load_checkpoint(path)
-    model = ActorCritic(hidden=tuple(state["hidden"]), activation=state["activation"])
+    model = ActorCritic(hidden=tuple(state["hidden"]), activation=state["activation"],
+                        critic_extra=state.get("critic_extra", 0))
     model.load_state_dict(state["model"])
     return PolicyController(model)
 
@@ -150,8 +155,8 @@ def ship(checkpoint, path=SHIPPED_POLICY) -> str:
     """The policy part of a checkpoint (weights, shapes, observation definition, settings), without
     the optimiser and RNG state: what policies/ holds and load_policy reads. Written atomically."""
     state = load_checkpoint(checkpoint)
-    keep = ("model", "hidden", "activation", "obs_spec", "obs_history", "config", "extension",
-            "iteration", "steps", "elapsed_s", "early_digest")
+    keep = ("model", "hidden", "activation", "critic_extra", "obs_spec", "obs_history", "config",
+            "extension", "iteration", "steps", "elapsed_s", "early_digest")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     save_atomic({key: state[key] for key in keep if key in state}, path)
     return path

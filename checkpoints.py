@@ -11,6 +11,7 @@ run:`, Ctrl-C and SIGTERM save a checkpoint before they stop the run.
 from dataclasses import asdict
 import csv
 import os
+import random
 import signal
 import time
 
@@ -121,6 +122,13 @@ def restore(state, model, optimizer):
     optimizer.load_state_dict(state["optimizer"])
     torch.set_rng_state(state["torch_rng"])
     np.random.set_state(numpy_rng_state(state["numpy_rng"]))
+
+
+def seed_all(seed: int):
+    """Seeds Python's, numpy's and torch's random-number generators: all that a run draws from."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
 
 
 def numpy_rng_state(saved=None):

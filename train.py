@@ -11,7 +11,6 @@ A recipe that adds to PPO (recipe.py) does so through one seam, the Extension cl
 from dataclasses import dataclass
 import argparse
 import math
-import random
 import time
 
 import numpy as np
@@ -78,6 +77,8 @@ class TrainConfig:
     """Hidden layer sizes of actor and critic (the paper's)."""
     activation: str = "relu"
     """relu (int8 friendly, the authors'), elu or tanh."""
+    privileged_critic: bool = False
+    """The critic also sees parallel.privileged (terrain, true velocity, gain); the actor ships."""
     seed: int = 0
     """Seeds torch, numpy, random and the robots (robot i gets seed + 1000 i)."""
     run_dir: str = "runs/default"
@@ -192,7 +193,7 @@ def collect_rollout(model, envs, obs, steps):
     n = len(obs)
     names = ("rewards", "values", "next_values", "terminated", "truncated", "log_prob", "along")
     buf = {k: np.zeros((steps, n), np.float32) for k in names}                      # (T, N) each
-    buf["obs"] = np.zeros((steps, n, rock.OBS_SIZE), np.float32)
+    buf["obs"] = np.zeros((steps, n, obs.shape[1]), np.float32)        # + privileged values
     buf["actions"] = np.zeros((steps, n, 1), np.float32)
     finished_returns = []
     with torch.no_grad():
@@ -210,8 +211,7 @@ def collect_rollout(model, envs, obs, steps):
             if truncated.any():
                 buf["next_values"][t] = model.critic(torch.as_tensor(final)).squeeze(-1).numpy()
             obs = next_obs
-        # V(s_{t+1}) is the next step's value, except where an episode ended (then the final
-        # state's, above).
+        # V(s_{t+1}): the next step's value, or where an episode ended the final state's (above)
         ended = np.maximum(buf["terminated"], buf["truncated"]) > 0
         last = model.critic(torch.as_tensor(obs)).squeeze(-1).numpy()[None]
         following = np.concatenate([buf["values"][1:], last])
@@ -228,12 +228,11 @@ def update(model, optimizer, buf, config, extension, iteration, iterations, lr) 
                                       config.gae_lambda)
     flat = {"obs": buf["obs"], "actions": buf["actions"], "log_prob": buf["log_prob"],
             "values": buf["values"], "advantages": advantages, "returns": returns}
-    # row t N + robot
-    b = {k: torch.as_tensor(v.reshape(T * N, *v.shape[2:])) for k, v in flat.items()}
+    b = {k: torch.as_tensor(v.reshape(T * N, *v.shape[2:])) for k, v in flat.items()}  # t N + i
     b["robot"] = torch.arange(T * N) % N
     b["advantages"] = (b["advantages"] - b["advantages"].mean()) / (b["advantages"].std() + 1e-8)
     with torch.no_grad():
-        old_mean, old_std = model.actor(b["obs"]), model.log_std.exp().detach().clone()
+        old_mean, old_std = model(b["obs"])[0], model.log_std.exp().detach().clone()
     parts_sum = {}
     for _ in range(config.epochs):
         for index in torch.randperm(T * N).chunk(config.minibatches):
@@ -274,16 +273,16 @@ def train(config: TrainConfig, extension: Extension | None = None, stop_after: i
     """Trains, printing one line per iteration; returns the final figures and the checkpoint
     path. stop_after > 0 stops after that many iterations (a test replays a run's first ones)."""
     extension = extension or Extension()
-    random.seed(config.seed)                       # everything seeded in one place
-    np.random.seed(config.seed)
-    torch.manual_seed(config.seed)
-    model = agent.ActorCritic(hidden=agent.hidden_sizes(config.hidden),
-                              activation=config.activation, init_std=config.init_std)
+    checkpoints.seed_all(config.seed)             # everything seeded in one place
+    model = agent.ActorCritic(hidden=agent.hidden_sizes(config.hidden), init_std=config.init_std,
+                              activation=config.activation,
+                              critic_extra=parallel.PRIVILEGED_SIZE * config.privileged_critic)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     run = checkpoints.Run(config, extension.settings(), model, optimizer)  # or resumes one
     batch = config.num_envs * config.steps_per_env
     # a resumed run gets fresh robots (seed_offset)
-    envs = parallel.VecRock(robot_specs(config, seed_offset=run.iteration), config.num_workers)
+    envs = parallel.VecRock(robot_specs(config, seed_offset=run.iteration), config.num_workers,
+                            config.privileged_critic)
     returns_seen, parts = [], {}
     try:
         with run:

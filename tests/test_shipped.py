@@ -30,8 +30,14 @@ def test_the_readme_command_is_the_shipped_policys_settings():
     config, recipe_config = recipe.parse(readme_training_command()[2:])
     state = agent.load_checkpoint(agent.SHIPPED_POLICY)
     where = {"run_dir": None}                     # where a run writes is not one of its settings
-    assert {**dataclasses.asdict(config), **where} == {**state["config"], **where}
-    assert dataclasses.asdict(recipe_config) == state["extension"]
+    # settings added since the policy was trained must be at their defaults (the replay below
+    # shows that those are the code the policy was trained with)
+    later = {k: v for k, v in dataclasses.asdict(train.TrainConfig()).items()
+             if k not in state["config"]}
+    assert {**dataclasses.asdict(config), **where} == {**later, **state["config"], **where}
+    later = {k: v for k, v in dataclasses.asdict(recipe.RecipeConfig()).items()
+             if k not in state["extension"]}
+    assert dataclasses.asdict(recipe_config) == {**later, **state["extension"]}
     assert state["steps"] >= config.total_steps
 
 

@@ -8,6 +8,7 @@ import torch
 
 import agent
 import configs
+import parallel
 import robot
 import rock
 import train
@@ -79,6 +80,45 @@ def test_tiny_training_checkpoints_loads_and_resumes(tmp_path):
     assert resumed["iteration"] == 3 and resumed["steps"] == 3 * 64
     rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+
+
+def test_privileged_values_are_the_terrain_true_velocity_and_gain():
+    env = rock.RockEnv(terrain="rough", randomize=True, coast_steps=0)
+    try:
+        env.reset(seed=5)
+        for _ in range(30):
+            env.step([1.0])
+        values = parallel.privileged(env)
+        along, state = env.command, env.state()
+        across = np.array([-along[1], along[0]])
+        velocity = np.asarray(state.linear[:2])
+        expected = [1.0, velocity @ along, velocity @ across, env.mean_velocity @ along,
+                    env.mean_velocity @ across, env.gain - 3.0]
+        assert values.shape == (parallel.PRIVILEGED_SIZE,)
+        np.testing.assert_allclose(values, expected, rtol=1e-5, atol=1e-6)
+        assert abs(values[1]) > 0.01 and values[5] != 0.0         # moving; a randomised gain
+    finally:
+        env.close()
+
+
+def test_the_actor_reads_the_observation_and_only_the_critic_the_privileged_values():
+    torch.manual_seed(0)
+    model = agent.ActorCritic(hidden=(8,), critic_extra=parallel.PRIVILEGED_SIZE)
+    obs = torch.rand(3, rock.OBS_SIZE + parallel.PRIVILEGED_SIZE)
+    other = obs.clone()
+    other[:, rock.OBS_SIZE:] += 1.0
+    (mean, value), (mean2, value2) = model(obs), model(other)
+    assert torch.equal(mean, mean2) and not torch.allclose(value, value2)
+
+
+def test_a_privileged_critic_run_trains_and_ships_an_actor_of_the_papers_inputs(tmp_path):
+    result = train.train(tiny(tmp_path, privileged_critic=True))
+    state = agent.load_checkpoint(result["checkpoint"])
+    assert state["critic_extra"] == parallel.PRIVILEGED_SIZE
+    assert state["model"]["critic.0.weight"].shape[1] == rock.OBS_SIZE + parallel.PRIVILEGED_SIZE
+    assert state["model"]["actor.0.weight"].shape[1] == rock.OBS_SIZE
+    policy = agent.load_policy(result["checkpoint"])
+    assert -1 <= policy(np.zeros(rock.OBS_SIZE, np.float32))[0] <= 1
 
 
 def test_same_seed_same_first_iteration_losses(tmp_path):
