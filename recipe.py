@@ -46,8 +46,8 @@ class RecipeConfig:
     imitation_rough: float = 1.0
     """The imitation weight on rough-ground robots as a fraction of the flat ones'; 0-1."""
     imitation_min_roll_rad_s: float = 0.0
-    """Imitate only in states rolling at least this fast about the motor axis (|gyro_w|): the
-    teacher's own regime (its median: 7 rad/s on flat ground, 0.8 on rough); 0: in every state."""
+    """Imitate only in states rolling at least this fast about the motor axis (|gyro_w|, rad/s):
+    the regime where the teacher works, rolling on flat ground; 0: in every state."""
     teacher_ramp_rad: float = 0.5
     """Width of the ramp that replaces the teacher's jump at an error of +-pi; 0 keeps the jump."""
     critic_warmup_iterations: int = 0
