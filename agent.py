@@ -61,9 +61,13 @@ class ActorCritic(nn.Module):
         self.hidden, self.activation = tuple(hidden), activation
         self.obs_size, self.critic_extra = obs_size, critic_extra
 
+    def mean(self, obs):
+        """The actor's mean action (B, 1); obs (B, obs_size + critic_extra): it reads the
+        observation part only."""
+        return self.actor(obs[..., :self.obs_size])
+
     def forward(self, obs):
-        """obs (B, obs_size + critic_extra): the actor reads the observation part only."""
-        return self.actor(obs[..., :self.obs_size]), self.critic(obs).squeeze(-1)  # (B, 1), (B,)
+        return self.mean(obs), self.critic(obs).squeeze(-1)                       # (B, 1), (B,)
 
 
 class PolicyController:

@@ -20,15 +20,16 @@ import rock
 PRIVILEGED_SIZE = 6
 
 
-def privileged(env: rock.RockEnv) -> np.ndarray:
-    """What a critic may see and the actor cannot (train.TrainConfig.privileged_critic): rough
-    ground (1) or flat (0), the true velocity and its DRIFT_TIME_S average along and across the
-    command (m/s), the velocity-loop gain's offset from its nominal 3 V s/rad."""
-    along, state = np.asarray(env.command), env.state()
+def privileged(env: rock.RockEnv, info: dict) -> np.ndarray:
+    """What a critic may see and the actor cannot (train.TrainConfig.privileged_critic), from the
+    info of env's last step or reset: rough ground (1) or flat (0), the true velocity and its
+    DRIFT_TIME_S average along and across the command (m/s), the velocity-loop gain's offset from
+    its nominal 3 V s/rad."""
+    along = info["command"]
     across = np.array([-along[1], along[0]])
-    velocity, mean = np.asarray(state.linear[:2]), env.mean_velocity
+    velocity, mean = info["velocity"][:2], env.mean_velocity
     return np.array([env.task.terrain == "rough", velocity @ along, velocity @ across,
-                     mean @ along, mean @ across, env.gain - 3.0], np.float32)
+                     mean @ along, mean @ across, info["gain"] - 3.0], np.float32)
 
 
 def _worker(conn, env_specs, with_privileged=False):
@@ -37,10 +38,10 @@ def _worker(conn, env_specs, with_privileged=False):
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     envs = [rock.RockEnv(**task) for task, _ in env_specs]
 
-    def seen(env, o):        # the observation, and after it the privileged values if asked for
-        return np.concatenate([o, privileged(env)]) if with_privileged else o
+    def seen(env, o, info):  # the observation, and after it the privileged values if asked for
+        return np.concatenate([o, privileged(env, info)]) if with_privileged else o
 
-    obs = [seen(env, env.reset(seed=seed)[0]) for env, (_, seed) in zip(envs, env_specs)]
+    obs = [seen(env, *env.reset(seed=seed)) for env, (_, seed) in zip(envs, env_specs)]
     total = [0.0] * len(envs)
     while True:
         command, actions = conn.recv()
@@ -56,10 +57,10 @@ def _worker(conn, env_specs, with_privileged=False):
         for i, (env, action) in enumerate(zip(envs, actions)):
             o, reward, terminated, truncated, info = env.step(action)
             total[i] += reward
-            final = o = seen(env, o)
+            final = o = seen(env, o, info)
             if terminated or truncated:
                 finished.append(total[i])
-                o, total[i] = seen(env, env.reset()[0]), 0.0
+                o, total[i] = seen(env, *env.reset()), 0.0
             along = float(info["velocity"][:2] @ info["command"])
             obs[i] = o
             rows.append((o, reward, terminated, truncated and not terminated, final, along))

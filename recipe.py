@@ -92,16 +92,15 @@ def collect_demonstrations(envs, obs, steps, noise, rng, ramp_rad=0.0):
 def behaviour_clone(model, obs, actions, epochs=20, batch=512, lr=1e-3) -> float:
     """Fits the actor's mean (clipped like the deployed policy) to actions by mean squared error."""
     optimizer = torch.optim.Adam(model.actor.parameters(), lr=lr)
-    # the observation part only (a privileged critic's values follow it)
-    obs, actions = torch.as_tensor(obs[:, :rock.OBS_SIZE]), torch.as_tensor(actions)
+    obs, actions = torch.as_tensor(obs), torch.as_tensor(actions)
     for _ in range(epochs):
         for index in torch.randperm(len(obs)).split(batch):
-            loss = ((model.actor(obs[index]).clamp(-1, 1) - actions[index]) ** 2).mean()
+            loss = ((model.mean(obs[index]).clamp(-1, 1) - actions[index]) ** 2).mean()
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
     with torch.no_grad():
-        return float(((model.actor(obs).clamp(-1, 1) - actions) ** 2).mean())
+        return float(((model.mean(obs).clamp(-1, 1) - actions) ** 2).mean())
 
 
 def imitation_weight(config: RecipeConfig, iteration: int, iterations: int) -> float:

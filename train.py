@@ -232,7 +232,7 @@ def update(model, optimizer, buf, config, extension, iteration, iterations, lr) 
     b["robot"] = torch.arange(T * N) % N
     b["advantages"] = (b["advantages"] - b["advantages"].mean()) / (b["advantages"].std() + 1e-8)
     with torch.no_grad():
-        old_mean, old_std = model(b["obs"])[0], model.log_std.exp().detach().clone()
+        old_mean, old_std = model.mean(b["obs"]), model.log_std.exp().detach().clone()
     parts_sum = {}
     for _ in range(config.epochs):
         for index in torch.randperm(T * N).chunk(config.minibatches):

@@ -26,18 +26,20 @@ def readme_training_command() -> list:
     raise AssertionError("the README's training command does not end")
 
 
+def with_later_defaults(saved: dict, defaults) -> dict:
+    """saved settings, with those added since they were saved at their defaults (the replay test
+    shows that the defaults are the code the policy was trained with)."""
+    return {**dataclasses.asdict(defaults), **saved}
+
+
 def test_the_readme_command_is_the_shipped_policys_settings():
     config, recipe_config = recipe.parse(readme_training_command()[2:])
     state = agent.load_checkpoint(agent.SHIPPED_POLICY)
     where = {"run_dir": None}                     # where a run writes is not one of its settings
-    # settings added since the policy was trained must be at their defaults (the replay below
-    # shows that those are the code the policy was trained with)
-    later = {k: v for k, v in dataclasses.asdict(train.TrainConfig()).items()
-             if k not in state["config"]}
-    assert {**dataclasses.asdict(config), **where} == {**later, **state["config"], **where}
-    later = {k: v for k, v in dataclasses.asdict(recipe.RecipeConfig()).items()
-             if k not in state["extension"]}
-    assert dataclasses.asdict(recipe_config) == {**later, **state["extension"]}
+    assert {**dataclasses.asdict(config), **where} == {
+        **with_later_defaults(state["config"], train.TrainConfig()), **where}
+    assert dataclasses.asdict(recipe_config) == with_later_defaults(state["extension"],
+                                                                    recipe.RecipeConfig())
     assert state["steps"] >= config.total_steps
 
 

@@ -87,8 +87,8 @@ def test_privileged_values_are_the_terrain_true_velocity_and_gain():
     try:
         env.reset(seed=5)
         for _ in range(30):
-            env.step([1.0])
-        values = parallel.privileged(env)
+            info = env.step([1.0])[4]
+        values = parallel.privileged(env, info)
         along, state = env.command, env.state()
         across = np.array([-along[1], along[0]])
         velocity = np.asarray(state.linear[:2])
