@@ -201,29 +201,33 @@ def quat_from_matrix(rotation) -> list:
 
 
 REWARD_WEIGHTS = {"direction": 100.0, "misalignment": -50.0, "regularise": 1.0, "action_rate": -1.0,
-                  "motor_velocity_rate": -0.1, "keep_rolling": 3.0, "drift": 0.0}
-"""The authors' reward weights (each term is also multiplied by the control period), and "drift",
-not the authors' (0: off), on the sideways part of the velocity averaged over DRIFT_TIME_S."""
+                  "motor_velocity_rate": -0.1, "keep_rolling": 3.0, "drift": 0.0, "heading": 0.0}
+"""The authors' reward weights (each term is also multiplied by the control period), and two not
+the authors' (0: off): "drift", the sideways part of the velocity averaged over DRIFT_TIME_S, and
+"heading", the angle from the command to that averaged velocity over pi, at any speed (1 below
+HEADING_MIN_SPEED_M_S)."""
 DRIFT_TIME_S = 0.5
 """Time constant of the velocity average of the drift term: longer than the shell's wobble."""
+HEADING_MIN_SPEED_M_S = 0.05
+"""Below this averaged speed the heading term is at its worst: standing still does not avoid it."""
 
 
 def reward_terms(velocity_xy, command, action, previous_action, motor_velocity,
                  previous_motor_velocity, w_roll, weights, dt, mean_velocity_xy=None) -> dict:
     """The reward terms, each weight x term x control period; mean_velocity_xy (the velocity
-    averaged over DRIFT_TIME_S, default velocity_xy) for the drift term."""
+    averaged over DRIFT_TIME_S, default velocity_xy) for the drift and heading terms."""
     normal = np.array([-command[1], command[0]])
     along, across = float(velocity_xy @ command), float(velocity_xy @ normal)
-    drift = float((velocity_xy if mean_velocity_xy is None else mean_velocity_xy) @ normal)
-    rolling = min(abs(w_roll), 1.0)
+    mean = velocity_xy if mean_velocity_xy is None else mean_velocity_xy
+    drift, rolling = float(mean @ normal), min(abs(w_roll), 1.0)
+    heading = (abs(math.atan2(drift, float(mean @ command))) / math.pi
+               if math.hypot(*mean) >= HEADING_MIN_SPEED_M_S else 1.0)
     raw = {"direction": min(along, 0.5), "misalignment": abs(across), "drift": abs(drift),
            "regularise": math.exp(-4 * action ** 2),
            "action_rate": (action - previous_action) ** 2 * rolling,
            "motor_velocity_rate": (motor_velocity - previous_motor_velocity) ** 2 * rolling,
-           "keep_rolling": rolling}
+           "keep_rolling": rolling, "heading": heading}
     return {name: weights[name] * value * dt for name, value in raw.items()}
-
-
 
 
 def reward_weights(text: str) -> dict:
@@ -240,8 +244,6 @@ def reward_weights(text: str) -> dict:
         if not math.isfinite(weights[name]):
             raise ValueError(f"TrainConfig.reward: {item!r} must be a finite number")
     return weights
-
-
 
 
 def projection_error(obs) -> np.ndarray:

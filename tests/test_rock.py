@@ -106,6 +106,12 @@ def test_reward_terms_by_hand():
     drifting = rock.reward_terms(np.array([0.3, 0.4]), np.array([1.0, 0.0]), 0, 0, 0, 0, 0,
                                  weights, 0.012, mean_velocity_xy=np.array([0.3, -0.1]))
     assert drifting["drift"] == pytest.approx(-200 * 0.1 * 0.012)     # the averaged sideways part
+    weights = rock.reward_weights("heading=-30")
+    for mean, expected in (((0.3, 0.0), 0.0), ((0.1, -0.1), 0.25), ((-0.2, 0.0), 1.0),
+                           ((0.03, 0.0), 1.0)):        # slower than 0.05 m/s: standing still
+        terms = rock.reward_terms(np.array([0.3, 0.4]), np.array([1.0, 0.0]), 0, 0, 0, 0, 0,
+                                  weights, 0.012, mean_velocity_xy=np.array(mean))
+        assert terms["heading"] == pytest.approx(-30 * expected * 0.012)
 
 
 def test_drift_averages_the_velocity_over_drift_time():
