@@ -201,11 +201,12 @@ def quat_from_matrix(rotation) -> list:
 
 
 REWARD_WEIGHTS = {"direction": 100.0, "misalignment": -50.0, "regularise": 1.0, "action_rate": -1.0,
-                  "motor_velocity_rate": -0.1, "keep_rolling": 3.0, "drift": 0.0, "heading": 0.0}
-"""The authors' reward weights (each term is also multiplied by the control period), and two not
-the authors' (0: off): "drift", the sideways part of the velocity averaged over DRIFT_TIME_S, and
+                  "motor_velocity_rate": -0.1, "keep_rolling": 3.0, "drift": 0.0, "heading": 0.0,
+                  "cross_track": 0.0}
+"""The authors' reward weights (each term is also multiplied by the control period), and three not
+the authors' (0: off): "drift", the sideways part of the velocity averaged over DRIFT_TIME_S;
 "heading", the angle from the command to that averaged velocity over pi, at any speed (1 below
-HEADING_MIN_SPEED_M_S)."""
+HEADING_MIN_SPEED_M_S); "cross_track", the distance (m) from the tape (command mode "tape")."""
 DRIFT_TIME_S = 0.5
 """Time constant of the velocity average of the drift term: longer than the shell's wobble."""
 HEADING_MIN_SPEED_M_S = 0.05
@@ -213,7 +214,8 @@ HEADING_MIN_SPEED_M_S = 0.05
 
 
 def reward_terms(velocity_xy, command, action, previous_action, motor_velocity,
-                 previous_motor_velocity, w_roll, weights, dt, mean_velocity_xy=None) -> dict:
+                 previous_motor_velocity, w_roll, weights, dt, mean_velocity_xy=None,
+                 cross_track_m=0.0) -> dict:
     """The reward terms, each weight x term x control period; mean_velocity_xy (the velocity
     averaged over DRIFT_TIME_S, default velocity_xy) for the drift and heading terms."""
     normal = np.array([-command[1], command[0]])
@@ -226,7 +228,8 @@ def reward_terms(velocity_xy, command, action, previous_action, motor_velocity,
            "regularise": math.exp(-4 * action ** 2),
            "action_rate": (action - previous_action) ** 2 * rolling,
            "motor_velocity_rate": (motor_velocity - previous_motor_velocity) ** 2 * rolling,
-           "keep_rolling": rolling, "heading": heading}
+           "keep_rolling": rolling, "heading": heading,
+           "cross_track": abs(cross_track_m)}
     return {name: weights[name] * value * dt for name, value in raw.items()}
 
 

@@ -253,8 +253,8 @@ class RockEnv(gymnasium.Env):
         if self.task.command_mode == "waypoints" and "command" not in options:
             self._next_waypoint(np.asarray(position[:2]), rng)
             self.next_command_step = None
-        self.last_action = 0.0
-        self.last_motor_velocity, self.volts, self.mean_velocity = 0.0, 0.0, np.zeros(2)
+        self.last_action, self.last_motor_velocity, self.volts = 0.0, 0.0, 0.0
+        self.mean_velocity = np.zeros(2)
         self._state = self.state()
         self.history = [self._frame(self._state, rotation_matrix(self._state.quat))] * OBS_HISTORY
         return self._observation(), self._info({})
@@ -341,7 +341,7 @@ class RockEnv(gymnasium.Env):
             angle = self.np_random.uniform(-np.pi, np.pi)
             self.command = np.array([np.cos(angle), np.sin(angle)])
             self.next_command_step = self._command_interval(self.np_random)
-            self.tape = self.tape and (self._state.position[:2], self.command)   # a new tape
+            self.tape = self.tape and (np.array(self._state.position[:2]), self.command)  # new tape
         if self.waypoint is not None or self.tape:
             position = p.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)[0]
             self._follow_waypoint(np.asarray(position[:2]))
@@ -371,9 +371,10 @@ class RockEnv(gymnasium.Env):
         velocity, dt = np.asarray(state.linear[:2]), self.params.control_period_s
         self.mean_velocity += min(1.0, dt / DRIFT_TIME_S) * (velocity - self.mean_velocity)
         w_roll = float(rotation[:, 2] @ np.asarray(state.angular))
+        off = np.linalg.det([self.tape[1], state.position[:2] - self.tape[0]]) if self.tape else 0.0
         return reward_terms(velocity, self.command, action, previous_action, state.motor_velocity,
                             previous_motor_velocity, w_roll, self.task.reward_weights, dt,
-                            self.mean_velocity)
+                            self.mean_velocity, float(off))
 
     def _terminated(self, state: State) -> str:
         """Why the episode must end now (the simulation blew up), or "" to go on."""
@@ -392,8 +393,7 @@ class RockEnv(gymnasium.Env):
         return self.steps >= self.max_steps
 
     def _drive(self, torque_at, substeps):
-        """The only actuator: each physics step, the motor torque at the joint's speed, then
-        step."""
+        """The only actuator: each physics step, the motor torque at the joint's speed; step."""
         cid, robot = self.client, self.robot
         for _ in range(substeps):
             velocity = p.getJointState(robot, 0, physicsClientId=cid)[1]

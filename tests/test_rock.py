@@ -114,6 +114,29 @@ def test_reward_terms_by_hand():
         assert terms["heading"] == pytest.approx(-30 * expected * 0.012)
 
 
+def test_cross_track_is_the_distance_from_the_tape():
+    weights = rock.reward_weights("cross_track=-100")
+    for mode in ("tape", "direction"):
+        env = rock.RockEnv(terrain="flat", coast_steps=0, command_mode=mode,
+                           reward_weights=weights)
+        try:
+            env.reset(seed=2)
+            first = env.tape
+            for _ in range(600):                  # 7.2 s: past the first new tape (3-5 s)
+                _, _, _, _, info = env.step([1.0])
+            if mode == "direction":                        # no tape: the term is 0
+                assert info["reward_terms"]["cross_track"] == 0.0
+                continue
+            start, along = env.tape
+            assert not np.array_equal(start, first[0])
+            offset = info["position"][:2] - start
+            distance = abs(offset[0] * along[1] - offset[1] * along[0])
+            assert distance > 0.005                         # it has left the tape's line
+            assert info["reward_terms"]["cross_track"] == pytest.approx(-100 * distance * 0.012)
+        finally:
+            env.close()
+
+
 def test_drift_averages_the_velocity_over_drift_time():
     env = rock.RockEnv(terrain="flat", coast_steps=0,
                        reward_weights=rock.reward_weights("drift=-200"))
