@@ -217,7 +217,8 @@ def reward_terms(velocity_xy, command, action, previous_action, motor_velocity,
                  previous_motor_velocity, w_roll, weights, dt, mean_velocity_xy=None,
                  cross_track_m=0.0) -> dict:
     """The reward terms, each weight x term x control period; mean_velocity_xy (the velocity
-    averaged over DRIFT_TIME_S, default velocity_xy) for the drift and heading terms."""
+    averaged over DRIFT_TIME_S, default velocity_xy) for the drift and heading terms, cross_track_m
+    (the distance from the tape, 0 without one) for the cross_track term."""
     normal = np.array([-command[1], command[0]])
     along, across = float(velocity_xy @ command), float(velocity_xy @ normal)
     mean = velocity_xy if mean_velocity_xy is None else mean_velocity_xy

@@ -253,8 +253,8 @@ class RockEnv(gymnasium.Env):
         if self.task.command_mode == "waypoints" and "command" not in options:
             self._next_waypoint(np.asarray(position[:2]), rng)
             self.next_command_step = None
-        self.last_action, self.last_motor_velocity, self.volts = 0.0, 0.0, 0.0
-        self.mean_velocity = np.zeros(2)
+        self.last_action = 0.0
+        self.last_motor_velocity, self.volts, self.mean_velocity = 0.0, 0.0, np.zeros(2)
         self._state = self.state()
         self.history = [self._frame(self._state, rotation_matrix(self._state.quat))] * OBS_HISTORY
         return self._observation(), self._info({})
