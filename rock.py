@@ -284,7 +284,7 @@ class RockEnv(gymnasium.Env):
 
     def _follow_waypoint(self, position_xy):
         if self.tape:               # the tape's point tape_lookahead_m beyond the robot's
-            start, along = np.asarray(self.tape[0]), self.tape[1]
+            start, along = self.tape
             ahead = (position_xy - start) @ along + self.task.tape_lookahead_m
             self.command = unit_command(start + ahead * along - position_xy)
         elif np.linalg.norm(self.waypoint - position_xy) < self.task.waypoint_radius_m:
