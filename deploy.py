@@ -8,14 +8,23 @@ The model is the actor alone, rebuilt in TensorFlow with the trained weights, wi
 1] that the float policy applies. Its input is the 45 observation values, quantised with one scale
 (they all lie in [-1, 1], paper section II-B-2); its output is the action. Everything the firmware
 needs from the model (quantisation parameters, ops, arena size) is read from the model and
-generated, never copied by hand. TensorFlow is imported only where a model is converted.
+generated, never copied by hand. TensorFlow is imported only where a model is converted; both
+packages come with the deploy extra (pip install -e ".[deploy]", Linux x86_64).
 """
 import argparse
+import importlib.util
 import os
 import sys
 import time
 
 import numpy as np
+
+_MISSING = [name for name in ("tensorflow", "tflite_micro")
+            if importlib.util.find_spec(name) is None]
+if _MISSING:
+    raise ModuleNotFoundError(
+        f"deploy.py needs {' and '.join(_MISSING)} (the int8 export and TFLite Micro), which "
+        'the deploy extra installs: pip install -e ".[deploy]" (Linux x86_64)', name=_MISSING[0])
 
 import agent
 import firmware

@@ -3,10 +3,10 @@
     python examples/compare.py                         # shipped policy and int8 model
     python examples/compare.py runs/ship/checkpoint.pt # another checkpoint (float only)
 
-Tracking: evaluate_tracking on rough terrain with domain randomisation, seeds from --first-seed
-(50001; training resets robot i first with seed + 1000 i, plus the iteration on a resume, so 64
-robots reach up to about 64000; 70001 on is clear of every run's), mean velocity along the command
-+- its standard error over episodes, and each policy minus the projection controller paired episode
+Tracking: evaluate_tracking on rough terrain with domain randomisation, held-out seeds from
+--first-seed (200001: training resets robot i first with seed + 1000 i, plus the iteration on a
+resume, so no run here reaches it), mean velocity along the command +- its standard error over
+episodes, and each policy minus the projection controller paired episode
 by episode on the same seeds. The rectangle: seeds 0-4 on flat ground (--rectangle-seeds N: 0 to
 N-1; the robot's random start roll and pendulum angle change each run), the mean time of the
 completed runs and the mean cross-track RMS. --jobs 2 evaluates two controllers at a time.
@@ -21,10 +21,14 @@ import numpy as np
 import rock
 from examples import rectangle
 
+HELD_OUT_SEED = 200_001
+"""The first held-out episode: training resets robot i of a run first with seed + 1000 i (plus the
+iteration on a resume), so no robot of any run here starts from a seed this high."""
 
-def evaluate_tracking(controller, episodes: int = 10, seed: int = 50_001, terrain: str = "rough",
-                      randomize: bool = True, settle_s: float = 1.0, episode_s: float = 10.0,
-                      params: rock.RockParams | None = None) -> dict:
+
+def evaluate_tracking(controller, episodes: int = 10, seed: int = HELD_OUT_SEED,
+                      terrain: str = "rough", randomize: bool = True, settle_s: float = 1.0,
+                      episode_s: float = 10.0, params: rock.RockParams | None = None) -> dict:
     """The held-out score: episodes of random commands (resampled every 3-5 s), no forced
     coasting.
 
@@ -101,7 +105,7 @@ def rectangle_summary(controller, seeds, terrain="flat", operator="tape") -> dic
             "runs": runs}
 
 
-def evaluate(name, make_controller, episodes, seeds, first_seed=50_001) -> tuple:
+def evaluate(name, make_controller, episodes, seeds, first_seed=HELD_OUT_SEED) -> tuple:
     """One controller's tracking score and rectangle laps with both operators; make_controller()
     builds it (in a worker process)."""
     controller = make_controller()
@@ -138,7 +142,8 @@ def shipped_controllers(checkpoint=None) -> dict:
     return chosen
 
 
-def run(controllers=None, episodes=20, seeds=range(5), jobs=1, first_seed=50_001) -> dict:
+def run(controllers=None, episodes=20, seeds=range(5), jobs=1,
+        first_seed=HELD_OUT_SEED) -> dict:
     """controllers: name -> a function that builds the controller (picklable, for jobs > 1
     processes).
     Tracking episodes use seeds first_seed .. first_seed + episodes - 1; the rectangle, seeds."""
@@ -193,8 +198,9 @@ if __name__ == "__main__":
     parser.add_argument(
         "--first-seed",
         type=int,
-        default=50_001,
-        help="seed of the first tracking episode (50001; 70001 and above no training run has used)",
+        default=HELD_OUT_SEED,
+        help=f"seed of the first tracking episode (default {HELD_OUT_SEED}: held out, no training "
+        "robot of any run here was reset with a seed from there on)",
     )
     parser.add_argument(
         "--rectangle-seeds", type=int, default=5, help="rectangle runs per controller, seeds 0..N-1"

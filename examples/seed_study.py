@@ -39,8 +39,9 @@ def study_table(rows) -> str:
     return "\n".join(lines)
 
 
-def run(train_args=(), seeds=range(5), use_recipe=False, episodes=400, first_seed=200_001,
-        rectangle_seeds=range(5), out_dir="runs/seed_study", jobs=2) -> dict:
+def run(train_args=(), seeds=range(5), use_recipe=False, episodes=400,
+        first_seed=compare.HELD_OUT_SEED, rectangle_seeds=range(5), out_dir="runs/seed_study",
+        jobs=2) -> dict:
     """Trains and scores each seed; returns the rows and the table (also written to table.md)."""
     import recipe
     rows = []
@@ -92,7 +93,8 @@ if __name__ == "__main__":
     parser.add_argument("--seed", type=int, default=0, help="the first training seed (default 0)")
     parser.add_argument("--recipe", action="store_true", help="train with recipe.py, not train.py")
     parser.add_argument("--episodes", type=int, default=400, help="held-out episodes per seed")
-    parser.add_argument("--first-seed", type=int, default=200_001, help="first held-out episode")
+    parser.add_argument("--first-seed", type=int, default=compare.HELD_OUT_SEED,
+                        help=f"first held-out episode (default {compare.HELD_OUT_SEED})")
     parser.add_argument("--out-dir", default="runs/seed_study")
     parser.add_argument("train_args", nargs=argparse.REMAINDER, help="-- then the training flags")
     args = parser.parse_args()

@@ -6,9 +6,11 @@ import pytest
 import torch
 
 import agent
-import deploy
 import firmware
 import rock
+
+# Without the deploy extra the whole file skips with deploy's message: which extra to install.
+deploy = pytest.importorskip("deploy")
 
 
 @pytest.fixture(scope="module")

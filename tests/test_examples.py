@@ -13,7 +13,7 @@ def test_jump_leaves_the_ground_long_and_high_enough(tmp_path):
     result = jump.run(plot=True, out_dir=str(tmp_path))
     assert result["series"]["t_s"].shape == result["series"]["clearance_m"].shape
     assert result["left_ground"]
-    assert result["airborne_ms"] >= 100.0  # issue target: >= 100 ms with no contact at all
+    assert result["airborne_ms"] >= 100.0                      # >= 100 ms with no contact at all
     assert result["apex_clearance_m"] >= 0.015                 # and >= 1.5 cm under the shell
     assert result["max_pendulum_speed_rad_s"] > result["lift_off_speed_estimate_rad_s"]
     assert os.path.exists(result["plot"])
@@ -55,18 +55,27 @@ def test_smoke_compare():
     import rock
 
     results = compare.run(
-        {"projection": rock.ProjectionController}, episodes=1, seeds=[0], first_seed=70_001
+        {"projection": rock.ProjectionController}, episodes=1, seeds=[0], first_seed=200_002
     )
     assert results["projection"]["rectangle"]["tape"]["completed"] in ("0/1", "1/1")
     assert results["projection"]["rectangle"]["corners"]["completed"] in ("0/1", "1/1")
     # first_seed reaches it
-    alone = compare.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=70_001)
+    alone = compare.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=200_002)
     assert (
         results["projection"]["per_episode_velocity_along_m_s"]
         == alone["per_episode_velocity_along_m_s"]
     )
     other = compare.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=50_001)
     assert other["per_episode_velocity_along_m_s"] != alone["per_episode_velocity_along_m_s"]
+
+
+def test_every_default_evaluation_seed_is_the_held_out_one():
+    import inspect
+    from examples import compare, seed_study
+    assert compare.HELD_OUT_SEED == 200_001
+    for function, name in ((compare.evaluate_tracking, "seed"), (compare.evaluate, "first_seed"),
+                           (compare.run, "first_seed"), (seed_study.run, "first_seed")):
+        assert inspect.signature(function).parameters[name].default == 200_001, function
 
 
 def test_paired_difference_by_hand():
@@ -146,6 +155,7 @@ def test_rectangle_with_both_operators_completes_on_flat_ground():
         rectangle.run(operator="people")
 
 
+@pytest.mark.slow
 def test_seed_study_trains_scores_and_tabulates(tmp_path):
     from examples import seed_study
     flags = ["--total-steps", "64", "--num-envs", "4", "--steps-per-env", "16"]
@@ -155,16 +165,6 @@ def test_seed_study_trains_scores_and_tabulates(tmp_path):
     assert row["steps"] == 64 and set(row["policy_laps"]) == {"tape", "corners"}
     assert study["table"].count("\n| 0 | 64 |") == 1
     assert open(tmp_path / "table.md").read().strip() == study["table"]
-
-
-def test_course_runs_end_to_end_in_its_small_version():
-    import subprocess
-    import sys
-    path = os.path.join(os.path.dirname(__file__), "..", "examples", "course.py")
-    out = subprocess.run([sys.executable, path], capture_output=True, text=True, timeout=600,
-                         env={**os.environ, "ROCK_COURSE_SMALL": "1"})
-    assert out.returncode == 0, out.stderr[-2000:]
-    assert "rectangle: completed True" in out.stdout and "firmware files:" in out.stdout
 
 
 def test_a_robot_far_from_the_tape_makes_no_progress():

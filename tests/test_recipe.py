@@ -124,6 +124,7 @@ def test_bad_recipe_values_name_the_field_and_its_range(field, value):
         recipe.RecipeConfig(**{field: value})
 
 
+@pytest.mark.slow
 def test_the_recipe_resumes_with_its_own_settings_and_refuses_others(tmp_path):
     config = tiny(tmp_path, total_steps=64)
     settings = recipe.RecipeConfig(imitation_coef=1.0, warm_start_steps=16)

@@ -67,6 +67,7 @@ def tiny(tmp_path, **kw):
     )
 
 
+@pytest.mark.slow
 def test_tiny_training_checkpoints_loads_and_resumes(tmp_path):
     result = train.train(tiny(tmp_path))
     assert result["iteration"] == 2 and os.path.exists(result["checkpoint"])
@@ -111,6 +112,7 @@ def test_the_actor_reads_the_observation_and_only_the_critic_the_privileged_valu
     assert torch.equal(mean, mean2) and not torch.allclose(value, value2)
 
 
+@pytest.mark.slow
 def test_a_privileged_critic_run_trains_and_ships_an_actor_of_the_papers_inputs(tmp_path):
     result = train.train(tiny(tmp_path, privileged_critic=True))
     state = agent.load_checkpoint(result["checkpoint"])
@@ -121,6 +123,7 @@ def test_a_privileged_critic_run_trains_and_ships_an_actor_of_the_papers_inputs(
     assert -1 <= policy(np.zeros(rock.OBS_SIZE, np.float32))[0] <= 1
 
 
+@pytest.mark.slow
 def test_same_seed_same_first_iteration_losses(tmp_path):
     a = train.train(tiny(tmp_path / "a", total_steps=64))["first_losses"]
     b = train.train(tiny(tmp_path / "b", total_steps=64))["first_losses"]
@@ -143,6 +146,7 @@ def test_wrong_shape_checkpoint_raises(tmp_path):
         agent.load_policy(tmp_path / "other_obs.pt")
 
 
+@pytest.mark.slow
 def test_ship_keeps_the_policy_and_drops_the_optimiser(tmp_path):
     result = train.train(tiny(tmp_path, total_steps=64))
     shipped = agent.ship(result["checkpoint"], str(tmp_path / "policy.pt"))
@@ -177,6 +181,7 @@ def test_bad_config_values_name_the_field_and_its_range(field, value):
         train.TrainConfig(num_envs=8, **{field: value})
 
 
+@pytest.mark.slow
 def test_resume_restores_the_checkpoints_settings_and_keeps_each_log_row_once(tmp_path):
     first = train.train(tiny(tmp_path, total_steps=3 * 64, checkpoint_every=2))
     state = torch.load(first["checkpoint"], weights_only=True)
@@ -227,6 +232,7 @@ def test_help_shows_each_field_docstring():
     assert len(docs) == len(train.TrainConfig.__dataclass_fields__)
 
 
+@pytest.mark.slow
 def test_the_command_line_trains_and_resumes(tmp_path):
     import subprocess
     import sys
@@ -247,6 +253,7 @@ def test_the_command_line_trains_and_resumes(tmp_path):
     assert clash.returncode != 0 and "num_envs" in clash.stderr
 
 
+@pytest.mark.slow
 def test_sigterm_saves_a_checkpoint_like_ctrl_c(tmp_path):
     import signal
     import subprocess
@@ -275,6 +282,7 @@ def test_a_run_too_small_for_its_minibatches_says_so():
         train.TrainConfig(num_envs=1, steps_per_env=1)
 
 
+@pytest.mark.slow
 def test_resuming_a_finished_run_says_so(tmp_path):
     result = train.train(tiny(tmp_path, total_steps=64))
     with pytest.raises(ValueError, match="already trained 64 steps"):

@@ -1,0 +1,161 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 2. PPO: advantages, the clipped loss, a tiny run, and the shipped policy
+#
+# `train.py` is proximal policy optimisation (PPO) in plain PyTorch. This notebook computes its
+# two pure functions by hand (`compute_gae`, `ppo_loss`), runs a training run of a few seconds to
+# show the loop and its log, then loads the shipped policy (trained for 20 minutes) and looks at its
+# learning curve and at what its value function predicts. About a minute in all.
+#
+# Make it with `jupytext --to ipynb examples/notebooks/02_ppo.py`; files go under `runs/`.
+
+# %%
+import math
+
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+
+import agent
+import rock
+import train
+from examples import learning_curve
+
+# %% [markdown]
+# ## Generalised advantage estimation (GAE), by hand
+#
+# One robot, three steps, every reward 1, every value estimate 0.5, `gamma` 0.9 and `lambda` 0.5.
+# With `delta_t = r_t + gamma V(s_{t+1}) - V(s_t)` and `A_t = delta_t + gamma lambda A_{t+1}`:
+#
+# - the episode **terminates** after step 2 (the robot fell): no value after it, so
+#   `delta_2 = 1 - 0.5 = 0.5`, `A_2 = 0.5`; `delta_1 = 1 + 0.45 - 0.5 = 0.95`,
+#   `A_1 = 0.95 + 0.45 * 0.5 = 1.175`; `A_0 = 0.95 + 0.45 * 1.175 = 1.479`.
+# - the episode is **truncated** after step 2 (the time limit, not a failure): the robot would
+#   have gone on, so the value of the cut-off state is bootstrapped: `delta_2 = 1 + 0.45 - 0.5 =
+#   0.95`, and every advantage is larger.
+#
+# Folding the two into one `done` (as many implementations do) would teach the robot that the time
+# limit is a cliff.
+
+# %%
+rewards = np.ones((3, 1))
+values = np.full((3, 1), 0.5)
+next_values = np.full((3, 1), 0.5)
+end = np.array([[0.0], [0.0], [1.0]])
+for name, terminated, truncated in (("terminated", end, 0 * end), ("truncated", 0 * end, end)):
+    advantages, returns = train.compute_gae(rewards, values, next_values, terminated, truncated,
+                                            gamma=0.9, lam=0.5)
+    print(f"{name:>10}: advantages {advantages[:, 0].round(3)}, returns {returns[:, 0].round(3)}")
+
+# %% [markdown]
+# ## The clipped surrogate: why PPO clips
+#
+# PPO improves the policy on data the previous policy collected. The ratio `r` of the new to the old
+# probability of an action weighs its advantage `A`; the loss is `-min(r A, clip(r, 1 - 0.2,
+# 1 + 0.2) A)`. Once an action with `A > 0` is 20 % more likely than before, pushing it further
+# gains nothing (the gradient is zero), and likewise for `A < 0` below 0.8: one batch cannot move
+# the policy far. Below, `train.ppo_loss` itself, for one action whose log-probability is shifted
+# to give each ratio (value and entropy terms switched off).
+
+# %%
+ratios = np.linspace(0.5, 1.5, 101)
+fig, ax = plt.subplots(figsize=(6, 3.2))
+for advantage in (1.0, -1.0):
+    losses = []
+    for ratio in ratios:
+        mean, log_std, action = torch.zeros(1, 1), torch.zeros(1), torch.zeros(1, 1)
+        old_log_prob = train.gaussian_log_prob(action, mean, log_std) - math.log(ratio)
+        loss, _ = train.ppo_loss(mean, log_std, torch.zeros(1), action, old_log_prob,
+                                 torch.zeros(1), torch.tensor([advantage]), torch.zeros(1),
+                                 clip=0.2, value_coef=0.0, entropy_coef=0.0)
+        losses.append(-loss.item())
+    ax.plot(ratios, losses, label=f"A = {advantage:+.0f}")
+ax.axvspan(0.8, 1.2, color="grey", alpha=0.15, label="clip range 0.8 .. 1.2")
+ax.set_xlabel("ratio new / old probability of the action")
+ax.set_ylabel("objective (minus the loss)")
+ax.legend(fontsize=8)
+plt.show()
+
+# %% [markdown]
+# ## A tiny training run
+#
+# `train.train(TrainConfig(...))` is the whole loop: collect a rollout from every robot, compute
+# advantages, update the network for a few epochs, print one line. Four robots, 64 steps each,
+# three iterations: a few seconds, far too short to learn anything, enough to read the log. The
+# progress line's columns are explained when it starts. A real run is `python train.py
+# --total-steps 600000` (about 7 minutes on two cores).
+
+# %%
+config = train.TrainConfig(total_steps=3 * 4 * 64, num_envs=4, num_workers=1, steps_per_env=64,
+                           run_dir="runs/notebook_ppo")
+result = train.train(config)
+log = learning_curve.read_log(result["log"])
+print({key: log[key] for key in ("steps", "velocity_along_m_s", "policy_loss", "value_loss")})
+
+# %% [markdown]
+# ## Load the shipped policy, and its learning curve
+#
+# The shipped policy is 3.0 M steps of the teacher recipe (`recipe.py`: start from a copy of the
+# projection controller, then PPO with an imitation term), 20 minutes on two cores. Its log is in
+# the repository. The dashed line is the projection controller's velocity along the command on
+# rough ground (0.16-0.18 m/s in `docs/RESULTS.md`).
+
+# %%
+policy = agent.load_policy()
+curve = learning_curve.run(f"{agent.HERE}/policies/rock_policy_log.csv", baseline_m_s=0.16)
+plt.show()
+
+# %% [markdown]
+# ## What the value function does
+#
+# The critic `V(s)` predicts the discounted return from a state, `sum_k gamma^k r_{t+k}`
+# (`gamma` 0.995: a horizon of about 200 steps, 2.4 s), under the reward the policy was trained
+# with (the shipped run's `misalignment=-100`, stored in its checkpoint). GAE uses it to tell a
+# lucky episode from a good action. Below, one 20 s episode of the shipped policy on flat ground
+# with domain randomisation: the critic's prediction beside the return the episode actually paid
+# (the first 10 s, where the return is not cut short by the episode's end). `V` is an expectation
+# over what may come (a new random command every 3-5 s, which no observation foretells), so one
+# episode's return scatters round it; the correlation says how much of it the critic foresees.
+
+# %%
+gamma = 0.995
+settings = agent.load_checkpoint(agent.SHIPPED_POLICY)["config"]        # the run's TrainConfig
+env = rock.RockEnv(terrain="flat", coast_steps=0, episode_s=20.0,
+                   reward_weights=rock.reward_weights(settings["reward"]))
+obs, _ = env.reset(seed=200_001)
+observations, rewards = [], []
+truncated = terminated = False
+while not (truncated or terminated):
+    observations.append(obs)
+    obs, reward, terminated, truncated, _ = env.step(policy(obs))
+    rewards.append(reward)
+env.close()
+returns, running = np.zeros(len(rewards)), 0.0
+for t in reversed(range(len(rewards))):
+    running = rewards[t] + gamma * running
+    returns[t] = running
+with torch.no_grad():
+    predicted = policy.model(torch.as_tensor(np.array(observations)))[1].numpy()   # (T,)
+half = len(rewards) // 2
+seconds = np.arange(half) * 0.012
+fig, ax = plt.subplots(figsize=(7, 3.2))
+ax.plot(seconds, returns[:half], label="discounted return paid")
+ax.plot(seconds, predicted[:half], label="critic's prediction V(s)")
+ax.set_xlabel("time (s)")
+ax.set_ylabel("return")
+ax.legend(fontsize=8)
+plt.show()
+correlation = np.corrcoef(returns[:half], predicted[:half])[0, 1]
+print(f"reward weights {settings['reward']}; mean reward per step {np.mean(rewards):+.3f}; "
+      f"correlation of prediction and return {correlation:.2f}")
