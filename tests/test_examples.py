@@ -50,6 +50,7 @@ def test_teleop_keys_to_direction():
     assert np.allclose(teleop.direction_from_keys(opposite, (0, -1)), (0, -1))
 
 
+@pytest.mark.slow
 def test_smoke_compare():
     from examples import compare
     import rock

@@ -170,9 +170,9 @@ plt.show()
 # episodes are few: the standard error says how little they decide.
 
 # %%
-scores = {name: compare.evaluate_tracking(make(), episodes=6, seed=200_001)
-          for name, make in (("projection", rock.ProjectionController),
-                             ("policy", agent.load_policy))}
+scores = {name: compare.evaluate_tracking(controller, episodes=6, seed=200_001)
+          for name, controller in (("projection", rock.ProjectionController()),
+                                   ("policy", policy))}
 for name, score in scores.items():
     print(f"{name:>10}: v.d {score['velocity_along_m_s']:.3f} +- "
           f"{score['velocity_along_standard_error']:.3f} m/s, heading error "

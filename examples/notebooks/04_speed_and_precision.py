@@ -96,9 +96,10 @@ plt.show()
 # controller on rough ground.
 
 # %%
-results = {name: compare.evaluate_tracking(make(), episodes=8, seed=200_001)
-           for name, make in (("projection", rock.ProjectionController),
-                              ("policy", agent.load_policy))}
+policy = agent.load_policy()                 # the shipped policy: nothing trains here
+results = {name: compare.evaluate_tracking(controller, episodes=8, seed=200_001)
+           for name, controller in (("projection", rock.ProjectionController()),
+                                    ("policy", policy))}
 differences = (np.array(results["policy"]["per_episode_velocity_along_m_s"])
                - np.array(results["projection"]["per_episode_velocity_along_m_s"]))
 spread = differences.std(ddof=1)
