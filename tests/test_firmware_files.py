@@ -1,0 +1,31 @@
+"""firmware.py's own functions, which need no TensorFlow: they run without the deploy extra."""
+import re
+
+import pytest
+
+import firmware
+
+
+def test_files_are_written_together_or_not_at_all(tmp_path):
+    (tmp_path / "a.txt").write_text("old a")
+    blocked = tmp_path / "sub"
+    blocked.write_text("a file where a directory should be")
+    with pytest.raises(OSError):
+        firmware.write_together({str(tmp_path / "a.txt"): "new a", str(blocked / "b.txt"): "new b"})
+    assert (tmp_path / "a.txt").read_text() == "old a"        # the first file was not replaced
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "sub"]
+    written = firmware.write_together(
+        {str(tmp_path / "a.txt"): "new a", str(tmp_path / "c.bin"): b"\x01"}
+    )
+    assert (tmp_path / "a.txt").read_text() == "new a" and len(written) == 2
+
+
+def test_pairing_secrets_keep_their_keys_and_check_the_mac():
+    first = firmware.secrets_file("24:6F:28:AA:BB:CC")
+    again = firmware.secrets_file("24:6F:28:AA:BB:CD", existing=first)
+    keys = lambda text: re.findall(r"#define ROCK_ESPNOW_\w+ (\{[^}]*\})", text)       # noqa: E731
+    assert keys(first) == keys(again) and len(keys(first)) == 2
+    assert keys(first) != keys(firmware.secrets_file("24:6F:28:AA:BB:CC"))      # fresh: new keys
+    assert "{0x24, 0x6F, 0x28, 0xAA, 0xBB, 0xCD}" in again
+    with pytest.raises(ValueError, match="robot_mac"):
+        firmware.secrets_file("24:6F:28")
