@@ -109,7 +109,8 @@ print({key: log[key] for key in ("steps", "velocity_along_m_s", "policy_loss", "
 # The shipped policy is 3.0 M steps of the teacher recipe (`recipe.py`: start from a copy of the
 # projection controller, then PPO with an imitation term), 20 minutes on two cores. Its log is in
 # the repository. The dashed line is the projection controller's velocity along the command on
-# rough ground (0.16-0.18 m/s in `docs/RESULTS.md`).
+# rough ground (0.16-0.18 m/s in `docs/RESULTS.md`); the training rollouts mix flat and rough
+# ground and the exploration noise, so the line is a landmark, not a score.
 
 # %%
 policy = agent.load_policy()
@@ -122,40 +123,47 @@ plt.show()
 # The critic `V(s)` predicts the discounted return from a state, `sum_k gamma^k r_{t+k}`
 # (`gamma` 0.995: a horizon of about 200 steps, 2.4 s), under the reward the policy was trained
 # with (the shipped run's `misalignment=-100`, stored in its checkpoint). GAE uses it to tell a
-# lucky episode from a good action. Below, one 20 s episode of the shipped policy on flat ground
-# with domain randomisation: the critic's prediction beside the return the episode actually paid
-# (the first 10 s, where the return is not cut short by the episode's end). `V` is an expectation
-# over what may come (a new random command every 3-5 s, which no observation foretells), so one
-# episode's return scatters round it; the correlation says how much of it the critic foresees.
+# lucky episode from a good action. Below, one 20 s episode of the shipped policy in each of three
+# settings: the critic's prediction beside the return the episode actually paid (over the first
+# 10 s, where the return is not cut short by the episode's end). The critic sees only the
+# observation, not the terrain, the friction or the motor gain that domain randomisation drew, so
+# it can only predict what such states earn over the draws it was trained on: here far below the
+# nominal robot's return on flat ground, above a randomised draw's. `V` is also an expectation
+# over what may come (a new random command every 3-5 s), so one episode's return scatters round
+# it; the printed correlations say how much of an episode's course the critic foresees.
 
 # %%
 gamma = 0.995
 settings = agent.load_checkpoint(agent.SHIPPED_POLICY)["config"]        # the run's TrainConfig
-env = rock.RockEnv(terrain="flat", coast_steps=0, episode_s=20.0,
-                   reward_weights=rock.reward_weights(settings["reward"]))
-obs, _ = env.reset(seed=200_001)
-observations, rewards = [], []
-truncated = terminated = False
-while not (truncated or terminated):
-    observations.append(obs)
-    obs, reward, terminated, truncated, _ = env.step(policy(obs))
-    rewards.append(reward)
-env.close()
-returns, running = np.zeros(len(rewards)), 0.0
-for t in reversed(range(len(rewards))):
-    running = rewards[t] + gamma * running
-    returns[t] = running
-with torch.no_grad():
-    predicted = policy.model(torch.as_tensor(np.array(observations)))[1].numpy()   # (T,)
-half = len(rewards) // 2
-seconds = np.arange(half) * 0.012
-fig, ax = plt.subplots(figsize=(7, 3.2))
-ax.plot(seconds, returns[:half], label="discounted return paid")
-ax.plot(seconds, predicted[:half], label="critic's prediction V(s)")
-ax.set_xlabel("time (s)")
-ax.set_ylabel("return")
-ax.legend(fontsize=8)
+weights = rock.reward_weights(settings["reward"])
+fig, axes = plt.subplots(1, 3, figsize=(13, 3.2), sharey=True)
+for ax, (terrain, randomize) in zip(axes, (("flat", False), ("flat", True), ("rough", True))):
+    env = rock.RockEnv(terrain=terrain, randomize=randomize, coast_steps=0, episode_s=20.0,
+                       reward_weights=weights)
+    obs, _ = env.reset(seed=200_001)
+    observations, rewards = [], []
+    truncated = terminated = False
+    while not (truncated or terminated):
+        observations.append(obs)
+        obs, reward, terminated, truncated, _ = env.step(policy(obs))
+        rewards.append(reward)
+    env.close()
+    returns, running = np.zeros(len(rewards)), 0.0
+    for t in reversed(range(len(rewards))):
+        running = rewards[t] + gamma * running
+        returns[t] = running
+    with torch.no_grad():
+        predicted = policy.model(torch.as_tensor(np.array(observations)))[1].numpy()   # (T,)
+    half = len(rewards) // 2
+    seconds = np.arange(half) * 0.012
+    ax.plot(seconds, returns[:half], label="discounted return paid")
+    ax.plot(seconds, predicted[:half], label="critic's prediction V(s)")
+    name = f"{terrain}, {'randomised' if randomize else 'nominal robot'}"
+    ax.set_title(name, fontsize=9)
+    ax.set_xlabel("time (s)")
+    correlation = np.corrcoef(returns[:half], predicted[:half])[0, 1]
+    print(f"{name:>22}: mean return {returns[:half].mean():+6.1f}, mean V "
+          f"{predicted[:half].mean():+6.1f}, correlation {correlation:.2f}")
+axes[0].set_ylabel(f"return (reward {settings['reward']})")
+axes[0].legend(fontsize=8)
 plt.show()
-correlation = np.corrcoef(returns[:half], predicted[:half])[0, 1]
-print(f"reward weights {settings['reward']}; mean reward per step {np.mean(rewards):+.3f}; "
-      f"correlation of prediction and return {correlation:.2f}")
