@@ -33,5 +33,6 @@ def test_without_the_deploy_extra_import_deploy_names_it(monkeypatch):
     monkeypatch.setattr(importlib.util, "find_spec",
                         lambda name, *args: None if name == "tflite_micro" else real(name, *args))
     monkeypatch.delitem(sys.modules, "deploy", raising=False)       # put back after the test
-    with pytest.raises(ImportError, match=r'needs tflite_micro .* pip install -e "\.\[deploy\]"'):
+    message = r'needs (tensorflow and )?tflite_micro .* pip install -e "\.\[deploy\]"'
+    with pytest.raises(ImportError, match=message):
         importlib.import_module("deploy")
