@@ -13,13 +13,10 @@ import hashlib
 import math
 import os
 
+import configs  # first: it pins the CPU kernels before numpy and torch load
 import numpy as np
-
-# Idle OpenMP threads sleep instead of spinning: set before torch starts its thread pool. Spinning,
-# a PPO update took 1.24 s alone and 2.60 s beside two busy processes; sleeping, 0.32 and 1.02 s.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-import torch  # noqa: E402
-import torch.nn as nn  # noqa: E402
+import torch
+import torch.nn as nn
 
 import rock
 
@@ -45,7 +42,7 @@ class ActorCritic(nn.Module):
     the policy."""
 
     def __init__(self, obs_size=rock.OBS_SIZE, hidden=(512, 256, 128), activation="relu",
-                 init_std=1.0, critic_extra=0):
+                 init_std=1.0):
         super().__init__()
 
         def mlp(size):
@@ -55,16 +52,14 @@ class ActorCritic(nn.Module):
                 size = width
             return nn.Sequential(*layers, nn.Linear(size, 1))
 
-        # critic_extra > 0: the critic also sees that many privileged values after the observation
-        self.actor, self.critic = mlp(obs_size), mlp(obs_size + critic_extra)
+        self.actor, self.critic = mlp(obs_size), mlp(obs_size)
         self.log_std = nn.Parameter(torch.full((1,), math.log(init_std)))
         self.hidden, self.activation = tuple(hidden), activation
-        self.obs_size, self.critic_extra = obs_size, critic_extra
+        self.obs_size = obs_size
 
     def mean(self, obs):
-        """The actor's mean action (B, 1); obs (B, obs_size + critic_extra): it reads the
-        observation part only."""
-        return self.actor(obs[..., :self.obs_size])
+        """The actor's mean action (B, 1) for observations (B, obs_size)."""
+        return self.actor(obs)
 
     def forward(self, obs):
         return self.mean(obs), self.critic(obs).squeeze(-1)                       # (B, 1), (B,)
@@ -81,9 +76,7 @@ class PolicyController:
         if obs.shape != (rock.OBS_SIZE,):
             raise ValueError(f"observation of shape {obs.shape}; the policy takes "
                              f"({rock.OBS_SIZE},)")
-        threads = torch.get_num_threads()
-        # one observation: a second thread only spins (48 ms on a busy machine)
-        torch.set_num_threads(1)
+        threads = configs.set_threads("one observation")
         try:
             with torch.no_grad():
                 return self.model.actor(torch.from_numpy(obs)[None])[0].clamp(-1, 1).numpy()
@@ -109,7 +102,7 @@ def weights_digest(model: nn.Module) -> str:
 def network_record(model: ActorCritic) -> dict:
     """What rebuilds the network and checks its inputs (nanoGPT's model_args)."""
     return {"hidden": model.hidden, "activation": model.activation,
-            "critic_extra": model.critic_extra, "obs_spec": [list(item) for item in rock.OBS_SPEC],
+            "obs_spec": [list(item) for item in rock.OBS_SPEC],
             "obs_history": rock.OBS_HISTORY}
 
 
@@ -149,8 +142,7 @@ def load_policy(path=SHIPPED_POLICY) -> PolicyController:
     """A controller from a checkpoint or shipped policy; the network is rebuilt from what it
     stores."""
     state = load_checkpoint(path)
-    model = ActorCritic(hidden=tuple(state["hidden"]), activation=state["activation"],
-                        critic_extra=state.get("critic_extra", 0))
+    model = ActorCritic(hidden=tuple(state["hidden"]), activation=state["activation"])
     model.load_state_dict(state["model"])
     return PolicyController(model)
 
@@ -159,8 +151,8 @@ def ship(checkpoint, path=SHIPPED_POLICY) -> str:
     """The policy part of a checkpoint (weights, shapes, observation definition, settings), without
     the optimiser and RNG state: what policies/ holds and load_policy reads. Written atomically."""
     state = load_checkpoint(checkpoint)
-    keep = ("model", "hidden", "activation", "critic_extra", "obs_spec", "obs_history", "config",
-            "extension", "iteration", "steps", "elapsed_s", "early_digest")
+    keep = ("model", "hidden", "activation", "obs_spec", "obs_history", "config",
+            "extension", "iteration", "steps", "elapsed_s", "early_digest", "early_kernels")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     save_atomic({key: state[key] for key in keep if key in state}, path)
     return path

@@ -15,17 +15,23 @@ import random
 import signal
 import time
 
+import configs  # first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import agent
 import torch
 
 EARLY_ITERATIONS = 2
-"""The weights after this many iterations are digested into the checkpoint (Run.early_digest): a
-test replays them to show that a run's command still trains what it trained."""
+"""The weights after this many iterations are digested into the checkpoint (Run.early_digest), with
+the kernels that computed them (configs.kernels): a test replays them to show that a run's command
+still trains what it trained, bit for bit where the kernels are the same."""
 LOG_COLUMNS = ["iteration", "steps", "steps_per_s", "sim_steps_per_s", "mean_return",
-               "velocity_along_m_s", "policy_loss", "value_loss", "entropy", "lr", "std",
-               "elapsed_s"]
+               "velocity_along_m_s", "policy_loss", "value_loss", "entropy", "kl", "clip_fraction",
+               "explained_variance", "lr", "std", "elapsed_s"]
+"""The training log's columns, one row per iteration: kl is the mean KL divergence of each
+minibatch's updated policy from the rollout's, clip_fraction the share of samples whose probability
+ratio left [1 - clip, 1 + clip], explained_variance how much of the returns' variance the critic
+predicted before the update (train.explained_variance)."""
 
 
 class Run:
@@ -36,17 +42,15 @@ class Run:
         self.config, self.extension = config, extension
         self.model, self.optimizer = model, optimizer
         self.iteration, self.steps, self.elapsed_before, self.lr = 0, 0, 0.0, config.learning_rate
-        self.early_digest = None
+        self.early_digest, self.early_kernels = None, None
         if config.resume:
-            state = agent.load_checkpoint(config.resume)
-            check_resume(state, config, extension)
+            settings = asdict(config)
+            state = check_resume(config.resume, settings, settings, extension, whole_extension=True)
             self.iteration, self.steps, self.elapsed_before, self.lr = (
                 state[k] for k in ("iteration", "steps", "elapsed_s", "lr"))
-            if self.steps >= config.total_steps:
-                raise ValueError(f"{config.resume} has already trained {self.steps} steps: give "
-                                 f"total_steps above that to go on (it is {config.total_steps})")
             restore(state, model, optimizer)
-            self.early_digest = state.get("early_digest")
+            self.early_digest, self.early_kernels = state.get("early_digest"), state.get(
+                "early_kernels")
         os.makedirs(config.run_dir, exist_ok=True)
         self.checkpoint = os.path.join(config.run_dir, "checkpoint.pt")
         self.log_path = os.path.join(config.run_dir, "log.csv")
@@ -64,17 +68,19 @@ class Run:
             self.writer.writerow(LOG_COLUMNS)
         return self
 
-    def log(self, row):
-        """One row of LOG_COLUMNS, after each iteration."""
-        self.writer.writerow(row)
+    def log(self, row: dict):
+        """One row of LOG_COLUMNS (a dict keyed by them), after each iteration."""
+        self.writer.writerow([row[name] for name in LOG_COLUMNS])
         if self.iteration == EARLY_ITERATIONS:
             self.early_digest = agent.weights_digest(self.model)
+            self.early_kernels = configs.kernels()
 
     def save(self):
         self.log_file.flush()
         save_checkpoint(self.checkpoint, self.model, self.optimizer, config=asdict(self.config),
                         extension=self.extension, iteration=self.iteration, steps=self.steps,
-                        lr=self.lr, elapsed_s=self.elapsed_s(), early_digest=self.early_digest)
+                        lr=self.lr, elapsed_s=self.elapsed_s(), early_digest=self.early_digest,
+                        early_kernels=self.early_kernels)
 
     def __exit__(self, kind, error, traceback):
         try:
@@ -94,18 +100,37 @@ def _raise_interrupt(signum, frame):
     raise KeyboardInterrupt(f"signal {signum}")          # SIGTERM saves like Ctrl-C
 
 
-def check_resume(state, config, extension: dict):
-    """ValueError unless state is a training checkpoint of config's settings (resume and
-    total_steps excepted) and of the same extension settings."""
+def check_resume(path, given: dict, fields, extension: dict | None = None,
+                 whole_extension: bool = False) -> dict:
+    """The training checkpoint at path, checked for resuming (the one place that checks it):
+    ValueError if it is a shipped policy, was written with settings that fields (the TrainConfig
+    fields) no longer has, a given setting (resume and total_steps excepted) or extension setting
+    differs from its own (whole_extension: the extension's settings must be all of its own), or it
+    has trained the given total_steps (default: its own) already."""
+    state = agent.load_checkpoint(path)
     if "optimizer" not in state:
-        raise ValueError(f"{config.resume}: a shipped policy, not a training checkpoint (no "
-                         "optimiser state)")
-    saved = {**state["config"], "resume": config.resume, "total_steps": config.total_steps}
-    differ = {k: (saved.get(k), v) for k, v in asdict(config).items() if saved.get(k) != v}
-    if differ or state.get("extension", {}) != extension:
-        raise ValueError(f"{config.resume} was trained with other settings (saved, given): "
-                         f"{differ}; resume with train.resume_config(path) or python train.py "
-                         "--resume PATH")
+        raise ValueError(f"{path}: a shipped policy, not a training checkpoint (no optimiser "
+                         "state)")
+    saved, saved_extension = state["config"], state.get("extension", {})
+    unknown = sorted(set(saved) - set(fields))
+    if unknown:
+        raise ValueError(f"{path} was written by an older train.py (settings {unknown} are gone); "
+                         "it cannot be resumed, only loaded")
+    differ = {k: (v, saved.get(k)) for k, v in given.items()
+              if k not in ("resume", "total_steps") and saved.get(k) != v}
+    extension = extension or {}
+    differ.update({k: (v, saved_extension.get(k)) for k, v in extension.items()
+                   if saved_extension.get(k) != v})
+    if whole_extension and set(extension) != set(saved_extension):
+        differ["extension"] = (sorted(extension), sorted(saved_extension))
+    if differ:
+        raise ValueError(f"--resume {path}: the checkpoint was trained with other settings (given, "
+                         f"saved): {differ}; leave those flags out")
+    total_steps = given.get("total_steps") or saved["total_steps"]
+    if state["steps"] >= total_steps:
+        raise ValueError(f"{path} has already trained {state['steps']} steps: give total_steps "
+                         f"above that to go on (it is {total_steps})")
+    return state
 
 
 def save_checkpoint(path, model, optimizer, **record):

@@ -15,6 +15,7 @@ import os
 import sys
 import time
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import agent

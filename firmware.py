@@ -14,6 +14,7 @@ import secrets
 import sys
 import tempfile
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import rock

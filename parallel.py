@@ -12,36 +12,18 @@ import multiprocessing as mp
 import signal
 import sys
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import rock
 
 
-PRIVILEGED_SIZE = 6
-
-
-def privileged(env: rock.RockEnv, info: dict) -> np.ndarray:
-    """What a critic may see and the actor cannot (train.TrainConfig.privileged_critic), from the
-    info of env's last step or reset: rough ground (1) or flat (0), the true velocity and its
-    DRIFT_TIME_S average along and across the command (m/s), the velocity-loop gain's offset from
-    its nominal 3 V s/rad."""
-    along = info["command"]
-    across = np.array([-along[1], along[0]])
-    velocity, mean = info["velocity"][:2], env.mean_velocity
-    return np.array([env.task.terrain == "rough", velocity @ along, velocity @ across,
-                     mean @ along, mean @ across, info["gain"] - 3.0], np.float32)
-
-
-def _worker(conn, env_specs, with_privileged=False):
+def _worker(conn, env_specs):
     """One simulation process: steps its robots in turn, resets finished ones, returns arrays."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)          # Ctrl-C is the trainer's to handle
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     envs = [rock.RockEnv(**task) for task, _ in env_specs]
-
-    def seen(env, o, info):  # the observation, and after it the privileged values if asked for
-        return np.concatenate([o, privileged(env, info)]) if with_privileged else o
-
-    obs = [seen(env, *env.reset(seed=seed)) for env, (_, seed) in zip(envs, env_specs)]
+    obs = [env.reset(seed=seed)[0] for env, (_, seed) in zip(envs, env_specs)]
     total = [0.0] * len(envs)
     while True:
         command, actions = conn.recv()
@@ -57,23 +39,23 @@ def _worker(conn, env_specs, with_privileged=False):
         for i, (env, action) in enumerate(zip(envs, actions)):
             o, reward, terminated, truncated, info = env.step(action)
             total[i] += reward
-            final = o = seen(env, o, info)
+            final = o
             if terminated or truncated:
                 finished.append(total[i])
-                o, total[i] = seen(env, *env.reset()), 0.0
+                o, total[i] = env.reset()[0], 0.0
             along = float(info["velocity"][:2] @ info["command"])
             obs[i] = o
-            rows.append((o, reward, terminated, truncated and not terminated, final, along))
+            rows.append((o, reward, terminated, truncated and not terminated, final, along,
+                         info["coasting"]))
         conn.send(([np.stack(column) for column in zip(*rows)], finished))
 
 
 class VecRock:
     """Robots in num_workers processes, robot i built as RockEnv(**specs[i][0]) and first reset
     with seed specs[i][1]; step(actions) -> (obs, rewards, terminated, truncated, final_obs,
-    velocity along the command), finished episodes' returns. with_privileged: each observation
-    is followed by the robot's PRIVILEGED_SIZE privileged values."""
+    velocity along the command the action saw, coasting), finished episodes' returns."""
 
-    def __init__(self, specs, num_workers: int, with_privileged: bool = False):
+    def __init__(self, specs, num_workers: int):
         if not 1 <= num_workers <= len(specs):
             raise ValueError(f"num_workers={num_workers} must be in [1, {len(specs)}] (one robot "
                              "at least per process)")
@@ -87,7 +69,7 @@ class VecRock:
             for share in self.shares:       # `if __name__ == "__main__"` is not run again in each
                 parent, child = context.Pipe()
                 process = context.Process(
-                    target=_worker, args=(child, [specs[i] for i in share], with_privileged),
+                    target=_worker, args=(child, [specs[i] for i in share]),
                     daemon=True)
                 process.start()
                 self.pipes.append(parent)

@@ -8,7 +8,7 @@ Read it as a diff against train.py, which it reaches only through train.Extensio
     the actor is fitted to the teacher's clean actions (behaviour cloning) before PPO starts;
   * minibatch_loss: + imitation_coef x mean (clip(actor mean) - teacher action)^2 on the rollout's
     own states (behaviour-regularised PPO, as DAPG does with demonstrations), its weight falling
-    linearly to imitation_end by the last iteration and scaled by imitation_rough on rough ground;
+    linearly to imitation_end by the last iteration;
     and for the first critic_warmup_iterations only the critic learns (the actor keeps its cloning).
 The teacher is rock.ProjectionController with its jump from +1 to -1 at an angle error of +-pi made
 a ramp teacher_ramp_rad wide: a network that imitates the jump grows a slope so steep that the int8
@@ -17,16 +17,14 @@ input step alone moves its action by 0.09 (docs/DESIGN.md).
 from dataclasses import asdict, dataclass
 import argparse
 
+import configs  # first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import torch
 
-import agent
-import configs
+import checkpoints
 import rock
 import shell
 import train
-
-GYRO_W = rock.OBS_INDEX["gyro_w_rad_s"]          # newest frame's rolling rate about the motor axis
 
 
 @dataclass
@@ -43,11 +41,6 @@ class RecipeConfig:
     policy where its advantages are clear. 0: none."""
     imitation_end: float = 1.0
     """The imitation weight at the last iteration as a fraction of imitation_coef (linear); 0-1."""
-    imitation_rough: float = 1.0
-    """The imitation weight on rough-ground robots as a fraction of the flat ones'; 0-1."""
-    imitation_min_roll_rad_s: float = 0.0
-    """Imitate only in states rolling at least this fast about the motor axis (|gyro_w|, rad/s):
-    the regime where the teacher works, rolling on flat ground; 0: in every state."""
     teacher_ramp_rad: float = 0.5
     """Width of the ramp that replaces the teacher's jump at an error of +-pi; 0 keeps the jump."""
     critic_warmup_iterations: int = 0
@@ -58,8 +51,7 @@ class RecipeConfig:
         shell.check_ranges(self, {
             "warm_start_steps": (0, 1e9), "warm_start_noise": (0.0, 2.0),
             "imitation_coef": (0.0, 100.0),
-            "imitation_end": (0.0, 1.0), "imitation_rough": (0.0, 1.0),
-            "imitation_min_roll_rad_s": (0.0, 24.0),
+            "imitation_end": (0.0, 1.0),
             "teacher_ramp_rad": (0.0, np.pi), "critic_warmup_iterations": (0, 1e6)})
 
 
@@ -110,11 +102,6 @@ def imitation_weight(config: RecipeConfig, iteration: int, iterations: int) -> f
     return config.imitation_coef * (1.0 - (1.0 - config.imitation_end) * progress)
 
 
-def robot_imitation_weights(config: RecipeConfig, terrains) -> np.ndarray:
-    """Each robot's factor on the imitation term: 1 on flat ground, imitation_rough elsewhere."""
-    return np.array([1.0 if t == "flat" else config.imitation_rough for t in terrains], np.float32)
-
-
 class Recipe(train.Extension):
     """The teacher recipe as a train.Extension."""
 
@@ -123,8 +110,6 @@ class Recipe(train.Extension):
             raise ValueError(f"RecipeConfig.warm_start_steps = {config.warm_start_steps} leaves no "
                              f"PPO iteration in total_steps = {train_config.total_steps}")
         self.config, self.value_coef = config, train_config.value_coef
-        robots = train.robot_terrains(train_config)
-        self.robot_weights = torch.as_tensor(robot_imitation_weights(config, robots))    # (N,)
 
     def settings(self) -> dict:
         return asdict(self.config)
@@ -135,7 +120,7 @@ class Recipe(train.Extension):
         demo_obs, demo_actions, obs = collect_demonstrations(
             envs, obs, self.config.warm_start_steps, self.config.warm_start_noise,
             np.random.default_rng(train_config.seed), self.config.teacher_ramp_rad)
-        torch.set_num_threads(2)
+        configs.set_threads("update")
         mse = behaviour_clone(model, demo_obs, demo_actions)
         print(f"warm start: {len(demo_obs)} teacher steps, imitation MSE {mse:.4f}", flush=True)
         return obs, len(demo_obs)
@@ -145,11 +130,7 @@ class Recipe(train.Extension):
         if c.imitation_coef:
             teacher = torch.as_tensor(projection_actions(batch["obs"].numpy(), c.teacher_ramp_rad))
             squared = ((mean.clamp(-1, 1) - teacher) ** 2).squeeze(-1)                     # (B,)
-            if c.imitation_min_roll_rad_s:
-                roll = batch["obs"][:, GYRO_W].abs() / rock.OBS_SCALES[GYRO_W]           # (B,)
-                squared = squared * (roll >= c.imitation_min_roll_rad_s)
-            weight = imitation_weight(c, iteration, iterations)
-            loss = loss + weight * (self.robot_weights[batch["robot"]] * squared).mean()
+            loss = loss + imitation_weight(c, iteration, iterations) * squared.mean()
         if iteration < c.critic_warmup_iterations:  # the critic alone; the actor keeps its cloning
             return self.value_coef * ((value - batch["returns"]) ** 2).mean(), False
         return loss, True
@@ -171,11 +152,9 @@ def parse(argv=None, cli=None) -> tuple:
     recipe_args = {k: v for k, v in args.items() if k in names}
     config = train.config_from_args({k: v for k, v in args.items() if k not in names})
     if config.resume:
-        saved = agent.load_checkpoint(config.resume).get("extension", {})
-        clash = {k: (v, saved.get(k)) for k, v in recipe_args.items() if saved.get(k) != v}
-        if clash:
-            raise ValueError(f"--resume: the checkpoint's recipe differs (given, saved): {clash}")
-        recipe_args = saved
+        state = checkpoints.check_resume(config.resume, {}, train.TrainConfig.__dataclass_fields__,
+                                         recipe_args)
+        recipe_args = state.get("extension", {})
     return config, RecipeConfig(**recipe_args)
 
 

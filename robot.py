@@ -16,6 +16,7 @@ share it.
 from dataclasses import dataclass, field
 import math
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import shell

@@ -16,6 +16,7 @@ import os
 import sys
 from typing import NamedTuple
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import gymnasium
 import numpy as np
 import pybullet as p
@@ -282,8 +283,21 @@ class RockEnv(gymnasium.Env):
                          f"fits within +-{limit} m (terrain_size_m={self.task.terrain_size_m}) in "
                          f"{attempts} tries; use shorter waypoint_distance_m or a larger terrain")
 
-    def _follow_waypoint(self, position_xy):
-        if self.tape:               # the tape's point tape_lookahead_m beyond the robot's
+    def _update_command(self):
+        """The operator's command after a step: a new direction (and a new tape from the robot)
+        when the command period is up; in tape mode the point tape_lookahead_m beyond the robot's
+        on the tape, in waypoint mode the waypoint (the next one once within reach)."""
+        if self.next_command_step is not None and self.steps >= self.next_command_step:
+            angle = self.np_random.uniform(-np.pi, np.pi)
+            self.command = np.array([np.cos(angle), np.sin(angle)])
+            self.next_command_step = self._command_interval(self.np_random)
+            if self.tape is not None:
+                self.tape = np.array(self._state.position[:2]), self.command
+        if self.tape is None and self.waypoint is None:
+            return
+        position = p.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)[0]
+        position_xy = np.asarray(position[:2])
+        if self.tape is not None:
             start, along = self.tape
             ahead = (position_xy - start) @ along + self.task.tape_lookahead_m
             self.command = unit_command(start + ahead * along - position_xy)
@@ -313,21 +327,51 @@ class RockEnv(gymnasium.Env):
     def _observation(self):
         return np.concatenate(self.history).astype(np.float32)
 
-    def _info(self, terms):
+    def _info(self, terms, command=None, coasting=False):
+        """command: the one the step's action saw (its reward's); coasting: the action was forced
+        to 0, so the policy's sample had no effect."""
         s = self._state
-        return {"reward_terms": terms, "command": self.command.copy(),
-                "position": np.array(s.position), "velocity": np.array(s.linear),
-                "motor_angle": s.motor_angle, "gain": self.gain}
+        return {"reward_terms": terms, "command": (self.command if command is None else command)
+                .copy(), "position": np.array(s.position), "velocity": np.array(s.linear),
+                "motor_angle": s.motor_angle, "gain": self.gain, "coasting": coasting}
 
     def step(self, action):
+        """Actuation, the operator's new command, then the observation, the reward against the
+        command the action saw, and termination."""
         if self._state is None:
             raise RuntimeError("RockEnv.step() before reset(): call reset() first")
         action = np.asarray(action, dtype=float).reshape(-1)
         if action.shape != (1,) or not np.all(np.isfinite(action)):
             raise ValueError(f"action {action!r} must be one finite value in [-1, 1]")
-        a = float(np.clip(action[0], -1.0, 1.0))
-        if self.task.coast_steps and self.steps % self.task.coast_period < self.task.coast_steps:
-            a = 0.0  # forced coasting, as the authors trained
+        coasting = bool(self.task.coast_steps
+                        and self.steps % self.task.coast_period < self.task.coast_steps)
+        a = 0.0 if coasting else float(np.clip(action[0], -1.0, 1.0))  # coasting: as the authors
+        self._actuate(a)                                                # trained
+        self.steps += 1
+        seen, seen_tape = self.command, self.tape
+        self._update_command()
+        previous_action, previous_motor_velocity = self.last_action, self.last_motor_velocity
+        self.last_action = a
+        self._state = state = self.state()
+        self.last_motor_velocity = state.motor_velocity
+        truncated = self._truncated()
+        reason = self._terminated(state)
+        if reason:
+            info = self._info({}, seen, coasting)
+            info["reason"] = reason
+            self.history = [np.zeros(len(OBS_SPEC))] * OBS_HISTORY
+            return self._observation(), 0.0, True, False, info
+        rotation = rotation_matrix(state.quat)                       # body-to-world, once a step
+        self._observe(state, rotation)
+        terms = self._reward(state, rotation, seen, seen_tape, a, previous_action,
+                             previous_motor_velocity)
+        if self.render_mode == "human":
+            p.resetDebugVisualizerCamera(0.6, 0, -35, state.position, physicsClientId=self.client)
+        return (self._observation(), float(sum(terms.values())), False, truncated,
+                self._info(terms, seen, coasting))
+
+    def _actuate(self, a):
+        """One control period of the motor at target velocity a x ACTION_SCALE_RAD_S."""
         target = a * ACTION_SCALE_RAD_S
         if self.params.firmware_loop:       # V from the speed sensed at the step's start, late
             old, self.volts = self.volts, self.gain * (target - self.last_motor_velocity)
@@ -336,43 +380,22 @@ class RockEnv(gymnasium.Env):
                         self.substeps - self.delay_substeps)
         else:
             self._drive(lambda w: motor_torque(self.params, target, w, self.gain), self.substeps)
-        self.steps += 1
-        if self.next_command_step is not None and self.steps >= self.next_command_step:
-            angle = self.np_random.uniform(-np.pi, np.pi)
-            self.command = np.array([np.cos(angle), np.sin(angle)])
-            self.next_command_step = self._command_interval(self.np_random)
-            self.tape = self.tape and (np.array(self._state.position[:2]), self.command)  # new tape
-        if self.waypoint is not None or self.tape:
-            position = p.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)[0]
-            self._follow_waypoint(np.asarray(position[:2]))
-        previous_action, previous_motor_velocity = self.last_action, self.last_motor_velocity
-        self.last_action = a
-        self._state = state = self.state()
-        self.last_motor_velocity = state.motor_velocity
-        truncated = self._truncated()
-        reason = self._terminated(state)
-        if reason:
-            info = self._info({})
-            info["reason"] = reason
-            self.history = [np.zeros(len(OBS_SPEC))] * OBS_HISTORY
-            return self._observation(), 0.0, True, False, info
-        rotation = rotation_matrix(state.quat)                       # body-to-world, once a step
+
+    def _observe(self, state: State, rotation):
+        """The newest frame into the history (after the terrain is kept under the robot)."""
         frame = self._frame(state, rotation)
         self._keep_on_terrain(state)
         self.history = [frame] + self.history[:-1]
-        terms = self._reward(state, rotation, a, previous_action, previous_motor_velocity)
-        if self.render_mode == "human":
-            p.resetDebugVisualizerCamera(0.6, 0, -35, state.position, physicsClientId=self.client)
-        return self._observation(), float(sum(terms.values())), False, truncated, self._info(terms)
 
-    def _reward(self, state: State, rotation, action, previous_action,
+    def _reward(self, state: State, rotation, command, tape, action, previous_action,
                 previous_motor_velocity) -> dict:
-        """The reward terms (reward_terms) for the step that led to state."""
+        """The reward terms (reward_terms) for the step that led to state, against the command
+        (and tape) the step's action saw."""
         velocity, dt = np.asarray(state.linear[:2]), self.params.control_period_s
         self.mean_velocity += min(1.0, dt / DRIFT_TIME_S) * (velocity - self.mean_velocity)
         w_roll = float(rotation[:, 2] @ np.asarray(state.angular))
-        off = np.linalg.det([self.tape[1], state.position[:2] - self.tape[0]]) if self.tape else 0.0
-        return reward_terms(velocity, self.command, action, previous_action, state.motor_velocity,
+        off = np.linalg.det([tape[1], state.position[:2] - tape[0]]) if tape is not None else 0.0
+        return reward_terms(velocity, command, action, previous_action, state.motor_velocity,
                             previous_motor_velocity, w_roll, self.task.reward_weights, dt,
                             self.mean_velocity, float(off))
 

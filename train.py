@@ -13,13 +13,12 @@ import argparse
 import math
 import time
 
+import configs  # first: it pins the CPU kernels before numpy and torch load
 import numpy as np
-
-import agent  # first: it sets OMP_WAIT_POLICY before torch starts its threads
 import torch
 
+import agent
 import checkpoints
-import configs
 import parallel
 import robot
 import rock
@@ -46,9 +45,6 @@ class TrainConfig:
     """Force the action to 0 for 100 of every 400 steps, as the authors trained."""
     randomize: bool = True
     """Domain randomisation (friction, masses, centres of mass, velocity-loop gain)."""
-    firmware_loop: bool = False
-    """Simulate the firmware's loop (rock.RockParams.firmware_loop): the voltage law once per step
-    from the speed sensed at its start, applied after the sensing-to-action delay."""
     reward: str = ""
     """Reward weights to change, "name=value,..." over rock.REWARD_WEIGHTS; "" keeps them all."""
     learning_rate: float = 1e-3
@@ -60,7 +56,7 @@ class TrainConfig:
     gae_lambda: float = 0.9
     """GAE lambda (authors: 0.9); 0.9-0.97 trades bias for variance."""
     clip: float = 0.2
-    """PPO ratio clip and value clip; 0.1-0.3."""
+    """PPO ratio clip: how far one update may move a sample's probability ratio from 1; 0.1-0.3."""
     epochs: int = 5
     """Passes over each rollout; 3-10."""
     minibatches: int = 4
@@ -77,8 +73,6 @@ class TrainConfig:
     """Hidden layer sizes of actor and critic (the paper's)."""
     activation: str = "relu"
     """relu (int8 friendly, the authors'), elu or tanh."""
-    privileged_critic: bool = False
-    """The critic also sees parallel.privileged (terrain, true velocity, gain); the actor ships."""
     seed: int = 0
     """Seeds torch, numpy, random and the robots (robot i gets seed + 1000 i)."""
     run_dir: str = "runs/default"
@@ -136,18 +130,25 @@ def gaussian_log_prob(actions, mean, log_std):
             - 0.5 * math.log(2 * math.pi)).sum(-1)
 
 
-def ppo_loss(mean, log_std, value, actions, old_log_prob, old_value, advantages, returns, clip,
+def ppo_loss(mean, log_std, value, actions, old_log_prob, advantages, returns, acted, clip,
              value_coef, entropy_coef):
-    """The clipped surrogate, clipped value loss and entropy bonus on one minibatch; (loss,
-    parts)."""
+    """PPO's loss on one minibatch: the clipped surrogate over the samples whose action acted
+    (acted = 0 where coasting forced the action to 0: that sample had no effect, so it credits
+    nothing), the critic's squared error on every sample (a coasting step still shows what the
+    state is worth) and the entropy bonus; (loss, parts with the clip fraction)."""
     ratio = torch.exp(gaussian_log_prob(actions, mean, log_std) - old_log_prob)          # (B,)
-    surrogate = -torch.min(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages).mean()
-    value_clipped = old_value + (value - old_value).clamp(-clip, clip)
-    value_loss = torch.max((value - returns) ** 2, (value_clipped - returns) ** 2).mean()
+    clipped = torch.min(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages)
+    share = acted / acted.sum().clamp(min=1.0)                       # (B,): a mean over acted ones
+    surrogate = -(clipped * share).sum()
+    # No value clipping: on returns of magnitude 10-20 a clip of +-0.2 held the critic back, and the
+    # PPO studies found that it does not help (Engstrom et al. 2020, Andrychowicz et al. 2021).
+    value_loss = ((value - returns) ** 2).mean()
     entropy = (0.5 + 0.5 * math.log(2 * math.pi) + log_std).sum()
     loss = surrogate + value_coef * value_loss - entropy_coef * entropy
+    with torch.no_grad():
+        clip_fraction = (((ratio - 1).abs() > clip).float() * share).sum()
     return loss, {"policy_loss": surrogate.item(), "value_loss": value_loss.item(),
-                  "entropy": entropy.item()}
+                  "entropy": entropy.item(), "clip_fraction": clip_fraction.item()}
 
 
 class Extension:
@@ -180,7 +181,6 @@ def robot_specs(config: TrainConfig, seed_offset: int = 0) -> list:
     modes, weights = config.command_modes.split(","), robot.reward_weights(config.reward)
     return [({"terrain": terrain, "command_mode": modes[i % len(modes)],
               "randomize": config.randomize, "reward_weights": weights,
-              "params": rock.RockParams(firmware_loop=config.firmware_loop),
               **({} if config.coast else {"coast_steps": 0})},
              config.seed + 1000 * i + seed_offset)
             for i, terrain in enumerate(robot_terrains(config))]
@@ -189,11 +189,12 @@ def robot_specs(config: TrainConfig, seed_offset: int = 0) -> list:
 def collect_rollout(model, envs, obs, steps):
     """steps x num_envs transitions with the stochastic policy; returns (buffer of (T, N) arrays,
     the next observations, returns of the episodes that finished)."""
-    torch.set_num_threads(1)  # small batches: a second thread only spins against the workers
+    configs.set_threads("rollout")
     n = len(obs)
-    names = ("rewards", "values", "next_values", "terminated", "truncated", "log_prob", "along")
+    names = ("rewards", "values", "next_values", "terminated", "truncated", "log_prob", "along",
+             "acted")
     buf = {k: np.zeros((steps, n), np.float32) for k in names}                      # (T, N) each
-    buf["obs"] = np.zeros((steps, n, obs.shape[1]), np.float32)        # + privileged values
+    buf["obs"] = np.zeros((steps, n, obs.shape[1]), np.float32)
     buf["actions"] = np.zeros((steps, n, 1), np.float32)
     finished_returns = []
     with torch.no_grad():
@@ -201,11 +202,11 @@ def collect_rollout(model, envs, obs, steps):
             mean, value = model(torch.as_tensor(obs))                                # (N, 1), (N,)
             action = mean + model.log_std.exp() * torch.randn_like(mean)              # (N, 1)
             columns, finished = envs.step(action.numpy())
-            next_obs, reward, terminated, truncated, final, along = columns
+            next_obs, reward, terminated, truncated, final, along, coasting = columns
             finished_returns += finished
             buf["obs"][t], buf["actions"][t], buf["values"][t] = obs, action.numpy(), value.numpy()
             buf["log_prob"][t] = gaussian_log_prob(action, mean, model.log_std).numpy()
-            buf["rewards"][t], buf["along"][t] = reward, along
+            buf["rewards"][t], buf["along"][t], buf["acted"][t] = reward, along, ~coasting
             buf["terminated"][t], buf["truncated"][t] = terminated, truncated
             # Critical: bootstrap a cut-off episode from the value of the state it was cut off in.
             if truncated.any():
@@ -219,38 +220,49 @@ def collect_rollout(model, envs, obs, steps):
     return buf, obs, finished_returns
 
 
+def explained_variance(values, returns) -> float:
+    """1 - Var(returns - values) / Var(returns): 1 when the critic predicts the returns, 0 when it
+    does no better than their mean, below 0 when worse (CleanRL logs it)."""
+    spread = np.var(returns)
+    return float(1 - np.var(returns - values) / spread) if spread > 0 else float("nan")
+
+
 def update(model, optimizer, buf, config, extension, iteration, iterations, lr) -> tuple:
     """epochs x minibatches of PPO updates on one rollout; returns (mean loss parts, new lr)."""
-    torch.set_num_threads(2)            # the workers wait now: both cores for the update
+    configs.set_threads("update")
     T, N = buf["rewards"].shape
     advantages, returns = compute_gae(buf["rewards"], buf["values"], buf["next_values"],
                                       buf["terminated"], buf["truncated"], config.gamma,
                                       config.gae_lambda)
     flat = {"obs": buf["obs"], "actions": buf["actions"], "log_prob": buf["log_prob"],
-            "values": buf["values"], "advantages": advantages, "returns": returns}
+            "advantages": advantages, "returns": returns, "acted": buf["acted"]}
     b = {k: torch.as_tensor(v.reshape(T * N, *v.shape[2:])) for k, v in flat.items()}  # t N + i
-    b["robot"] = torch.arange(T * N) % N
-    b["advantages"] = (b["advantages"] - b["advantages"].mean()) / (b["advantages"].std() + 1e-8)
+    acting = b["advantages"][b["acted"] > 0]               # normalised over the samples that acted
+    if len(acting) > 1:
+        b["advantages"] = (b["advantages"] - acting.mean()) / (acting.std() + 1e-8)
     with torch.no_grad():
         old_mean, old_std = model.mean(b["obs"]), model.log_std.exp().detach().clone()
-    parts_sum = {}
+    parts_sum, count = {}, 0
     for _ in range(config.epochs):
-        for index in torch.randperm(T * N).chunk(config.minibatches):
+        # tensor_split gives exactly `minibatches` parts (chunk may give fewer), every sample once
+        for index in torch.randperm(T * N).tensor_split(config.minibatches):
             mb = {k: v[index] for k, v in b.items()}
             mean, value = model(mb["obs"])
             loss, parts = ppo_loss(mean, model.log_std, value, mb["actions"], mb["log_prob"],
-                                   mb["values"], mb["advantages"], mb["returns"], config.clip,
+                                   mb["advantages"], mb["returns"], mb["acted"], config.clip,
                                    config.value_coef, config.entropy_coef)
             loss, adapt = extension.minibatch_loss(loss, mean, value, mb, iteration, iterations)
-            # Adaptive learning rate (rsl_rl): KL of the minibatch's new policy from the rollout's.
+            # KL of the minibatch's new policy from the rollout's (Gaussians: closed form), over
+            # the samples that acted; the learning rate follows it (rsl_rl's adaptive rule).
+            with torch.no_grad():
+                std = model.log_std.exp()
+                each = (torch.log(std / old_std) + (old_std ** 2 + (old_mean[index] - mean) ** 2)
+                        / (2 * std ** 2) - 0.5).sum(-1)
+                parts["kl"] = float((each * mb["acted"]).sum() / mb["acted"].sum().clamp(min=1))
             if config.desired_kl > 0 and adapt:
-                with torch.no_grad():
-                    std = model.log_std.exp()
-                    kl = (torch.log(std / old_std) + (old_std ** 2 + (old_mean[index] - mean) ** 2)
-                          / (2 * std ** 2) - 0.5).sum(-1).mean().item()
-                if kl > 2 * config.desired_kl:
+                if parts["kl"] > 2 * config.desired_kl:
                     lr = max(1e-5, lr / 1.5)
-                elif 0 < kl < config.desired_kl / 2:
+                elif 0 < parts["kl"] < config.desired_kl / 2:
                     lr = min(1e-2, lr * 1.5)
                 for group in optimizer.param_groups:
                     group["lr"] = lr
@@ -258,15 +270,18 @@ def update(model, optimizer, buf, config, extension, iteration, iterations, lr) 
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), config.max_grad_norm)
             optimizer.step()
+            count += 1
             for key, part in parts.items():
-                share = part / (config.epochs * config.minibatches)
-                parts_sum[key] = parts_sum.get(key, 0.0) + share
-    return parts_sum, lr
+                parts_sum[key] = parts_sum.get(key, 0.0) + part
+    parts = {key: total / count for key, total in parts_sum.items()}
+    parts["explained_variance"] = explained_variance(buf["values"], returns)
+    return parts, lr
 
 
 PROGRESS = ("columns: iteration/of | environment steps | steps/s overall (rollout alone) | mean\n"
             "return of the last 50 finished episodes ('-' until one ends) | mean velocity along\n"
-            "the command in the rollout | action std | learning rate | time left")
+            "the command in the rollout | action std | learning rate | KL of the update from the\n"
+            "rollout's policy | clip fraction | the critic's explained variance | time left")
 
 
 def train(config: TrainConfig, extension: Extension | None = None, stop_after: int = 0) -> dict:
@@ -275,14 +290,12 @@ def train(config: TrainConfig, extension: Extension | None = None, stop_after: i
     extension = extension or Extension()
     checkpoints.seed_all(config.seed)             # everything seeded in one place
     model = agent.ActorCritic(hidden=agent.hidden_sizes(config.hidden), init_std=config.init_std,
-                              activation=config.activation,
-                              critic_extra=parallel.PRIVILEGED_SIZE * config.privileged_critic)
+                              activation=config.activation)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     run = checkpoints.Run(config, extension.settings(), model, optimizer)  # or resumes one
     batch = config.num_envs * config.steps_per_env
     # a resumed run gets fresh robots (seed_offset)
-    envs = parallel.VecRock(robot_specs(config, seed_offset=run.iteration), config.num_workers,
-                            config.privileged_critic)
+    envs = parallel.VecRock(robot_specs(config, seed_offset=run.iteration), config.num_workers)
     returns_seen, parts = [], {}
     try:
         with run:
@@ -307,13 +320,17 @@ def train(config: TrainConfig, extension: Extension | None = None, stop_after: i
                 along, std = float(buf["along"].mean()), model.log_std.exp().item()
                 print(f"it {run.iteration:4d}/{iterations} | steps {run.steps:9d} | "
                       f"{batch / dt:6.0f} steps/s (sim {batch / t_sim:6.0f}) | return {shown} | "
-                      f"v.d {along:+.3f} m/s | std {std:.2f} | lr {run.lr:.1e} | left "
+                      f"v.d {along:+.3f} m/s | std {std:.2f} | lr {run.lr:.1e} | "
+                      f"kl {parts['kl']:.4f} | clip {parts['clip_fraction']:.2f} | "
+                      f"ev {parts['explained_variance']:+.2f} | left "
                       f"{(iterations - run.iteration) * dt / 60:5.1f} min", flush=True)
-                run.log([run.iteration, run.steps, round(batch / dt), round(batch / t_sim),
-                         round(mean_return, 4), round(along, 4), round(parts["policy_loss"], 6),
-                         round(parts["value_loss"], 6), round(parts["entropy"], 6), run.lr,
-                         round(std, 4), round(run.elapsed_s(), 1)])
-                if not all(map(math.isfinite, (*parts.values(), std))):
+                run.log({"iteration": run.iteration, "steps": run.steps,
+                         "steps_per_s": round(batch / dt), "sim_steps_per_s": round(batch / t_sim),
+                         "mean_return": round(mean_return, 4), "velocity_along_m_s": round(along, 4),
+                         **{k: round(v, 6) for k, v in parts.items()}, "lr": run.lr,
+                         "std": round(std, 4), "elapsed_s": round(run.elapsed_s(), 1)})
+                losses = [v for k, v in parts.items() if k != "explained_variance"]
+                if not all(map(math.isfinite, (*losses, std))):
                     raise FloatingPointError(f"iteration {run.iteration}: the loss is not finite "
                                              f"({parts}); lower learning_rate or entropy_coef")
                 if run.iteration % config.checkpoint_every == 0:
@@ -325,15 +342,13 @@ def train(config: TrainConfig, extension: Extension | None = None, stop_after: i
             "steps": run.steps, "elapsed_s": run.elapsed_s(), "first_losses": parts}
 
 
-def resume_config(path, total_steps=None) -> TrainConfig:
-    """The TrainConfig a checkpoint was trained with, set to resume from it (optionally longer)."""
-    saved = dict(agent.load_checkpoint(path)["config"])
-    unknown = sorted(set(saved) - set(TrainConfig.__dataclass_fields__))
-    if unknown:
-        raise ValueError(f"{path} was written by an older train.py (settings {unknown} are gone); "
-                         "it cannot be resumed, only loaded")
-    saved.update(resume=str(path), **({"total_steps": total_steps} if total_steps else {}))
-    return TrainConfig(**saved)
+def resume_config(path, total_steps=None, given: dict | None = None) -> TrainConfig:
+    """The TrainConfig a checkpoint was trained with, set to resume from it (optionally longer);
+    given settings (flags) may not contradict it (checkpoints.check_resume)."""
+    given = {**(given or {}), **({"total_steps": total_steps} if total_steps else {})}
+    state = checkpoints.check_resume(path, given, TrainConfig.__dataclass_fields__)
+    return TrainConfig(**{**state["config"], "resume": str(path),
+                          "total_steps": given.get("total_steps") or state["config"]["total_steps"]})
 
 
 def config_from_args(args: dict) -> TrainConfig:
@@ -341,12 +356,7 @@ def config_from_args(args: dict) -> TrainConfig:
     flag may not contradict (total_steps excepted)."""
     if not args.get("resume"):
         return TrainConfig(**args)
-    config = resume_config(args["resume"], args.get("total_steps"))
-    clash = {k: (v, getattr(config, k)) for k, v in args.items() if getattr(config, k) != v}
-    if clash:
-        raise SystemExit(f"--resume {args['resume']}: the checkpoint was trained with other "
-                         f"settings (given, saved): {clash}; leave those flags out")
-    return config
+    return resume_config(args["resume"], args.get("total_steps"), args)
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ no observation, no reward). Their ratio is what the Python around the physics co
 import multiprocessing
 import time
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import pybullet as p
 

@@ -9,6 +9,7 @@
 import os
 import tempfile
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import deploy

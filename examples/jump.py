@@ -7,6 +7,7 @@ up, its centripetal pull lifts the shell off the ground. Same motor model as rol
 
 import math
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import pybullet as p
 

@@ -4,6 +4,7 @@
 """
 import math
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import examples

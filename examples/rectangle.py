@@ -11,6 +11,7 @@ Two operators, each a model of the person with the joystick:
     corner after it once the robot is within 0.2 m.
 The lap is complete when the robot is back at the start corner, having gone round.
 """
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import examples

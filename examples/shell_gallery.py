@@ -4,6 +4,7 @@ profiles.
     python examples/shell_gallery.py      # prints the figures, writes runs/shell_gallery/*.png
 """
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import examples

@@ -12,6 +12,7 @@ ground (compare.evaluate_tracking, 4 episodes).
 import math
 from dataclasses import replace
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import examples

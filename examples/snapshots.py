@@ -8,6 +8,7 @@ motion.
 """
 import os
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import pybullet as p
 

@@ -7,6 +7,7 @@ The camera follows the robot; the green line is the commanded direction.
 
 import time
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import pybullet as p
 

@@ -7,6 +7,7 @@ import re
 import shutil
 import subprocess
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import pytest
 

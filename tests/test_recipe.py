@@ -1,3 +1,4 @@
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import pytest
 import torch
@@ -90,29 +91,6 @@ def test_imitation_weight_falls_linearly_to_its_end_fraction():
     # default end: constant
     assert recipe.imitation_weight(recipe.RecipeConfig(imitation_coef=1.5), 7, 11) == 1.5
     assert recipe.imitation_weight(config, 0, 1) == 2.0  # one iteration
-
-
-def test_rough_robots_get_the_rough_imitation_factor():
-    config = recipe.RecipeConfig(imitation_rough=0.2)
-    weights = recipe.robot_imitation_weights(config, ["rough", "flat", "rough", "flat"])
-    assert weights.tolist() == pytest.approx([0.2, 1.0, 0.2, 1.0])
-    # the training batch is flattened from (T, N) as row t * N + robot, so np.tile(weights, T)
-    # follows the robots
-    assert np.tile(weights, 3).reshape(3, 4)[:, 0].tolist() == pytest.approx([0.2] * 3)
-
-
-def test_the_imitation_gate_imitates_only_states_rolling_fast_enough():
-    obs = np.zeros((4, rock.OBS_SIZE), np.float32)           # teacher's action 0 on these
-    obs[:, recipe.GYRO_W] = np.array([5.0, -5.0, 1.0, 3.9]) * rock.OBS_SCALES[recipe.GYRO_W]
-    batch = {"obs": torch.as_tensor(obs), "robot": torch.zeros(4, dtype=torch.long)}
-    mean, value, zero = torch.full((4, 1), 0.5), torch.zeros(4), torch.tensor(0.0)
-    losses = []
-    for gate in (0.0, 4.0):
-        config = recipe.RecipeConfig(imitation_coef=1.0, imitation_min_roll_rad_s=gate)
-        extension = recipe.Recipe(config, train.TrainConfig(num_envs=2))
-        losses.append(extension.minibatch_loss(zero, mean, value, batch, 0, 10)[0].item())
-    # every state: (0.5 - 0)^2 = 0.25; gated: the two rolling at 5 rad/s, half of it
-    assert losses == pytest.approx([0.25, 0.125])
 
 
 @pytest.mark.parametrize("field, value", [("imitation_end", 1.5), ("teacher_ramp_rad", -0.1),

@@ -3,6 +3,7 @@ import os
 import sys
 import warnings
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import gymnasium
 import numpy as np
 import pybullet as p
@@ -439,3 +440,33 @@ def test_firmware_loop_applies_the_voltage_late_and_once_per_step():
 def test_more_bad_settings_name_themselves(make, message):
     with pytest.raises(ValueError, match=message):
         make()
+
+
+@pytest.mark.parametrize("mode", ["direction", "tape"])
+def test_the_reward_is_scored_against_the_command_the_action_saw(mode):
+    env = rock.RockEnv(terrain="flat", coast_steps=0, command_mode=mode,
+                       command_period_s=(0.012, 0.012))        # a new command after every step
+    try:
+        obs, _ = env.reset(seed=2)
+        for _ in range(40):
+            seen = env.command.copy()
+            obs, reward, _, _, info = env.step([1.0])
+            velocity = info["velocity"][:2]
+            assert not np.array_equal(env.command, seen)          # the next command differs
+            np.testing.assert_array_equal(info["command"], seen)
+            expected = rock.REWARD_WEIGHTS["direction"] * min(velocity @ seen, 0.5) * 0.012
+            assert info["reward_terms"]["direction"] == pytest.approx(expected, abs=1e-12)
+        assert abs(velocity @ seen) > 0.01                        # rolling by then
+    finally:
+        env.close()
+
+
+def test_coasting_steps_say_so_in_info():
+    env = rock.RockEnv(terrain="flat", coast_steps=3, coast_period=5)
+    try:
+        env.reset(seed=0)
+        flags = [env.step([1.0])[4]["coasting"] for _ in range(10)]
+        assert flags == [True, True, True, False, False] * 2
+        assert env.last_action == 1.0                                   # a step that acted
+    finally:
+        env.close()

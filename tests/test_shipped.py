@@ -1,12 +1,18 @@
 """The shipped policy is what the README's training command trains.
 
-The whole run takes about 20 minutes; the test replays its warm start and first PPO iterations
-(about two minutes) and compares the weights with the digest the run recorded at that point."""
+The whole run takes about 20 minutes; the tests replay its warm start and first PPO iterations
+(about two minutes) and compare the weights with the digest the run recorded at that point where
+the CPU kernels are the ones it was trained with (configs.kernels), and its first iteration's
+figures with the shipped log's within a measured tolerance everywhere."""
+import csv
 import dataclasses
 import os
 import shlex
 
+import pytest
+
 import agent
+import configs
 import checkpoints
 import recipe
 import train
@@ -43,10 +49,47 @@ def test_the_readme_command_is_the_shipped_policys_settings():
     assert state["steps"] >= config.total_steps
 
 
-def test_the_readme_command_replays_the_shipped_runs_first_iterations(tmp_path):
-    words = readme_training_command()[2:] + ["--run-dir", str(tmp_path)]
-    config, recipe_config = recipe.parse(words)
+REPLAY_TOLERANCE = {"velocity_along_m_s": 0.06, "value_loss": 0.15}
+"""Where the kernels differ from those the shipped run was trained with, the replay's first
+iteration may differ from the shipped log's by at most this much (the velocity along the command
+in its rollout, m/s; the critic's loss, as a fraction). The warm start's cloned policy differs in
+its last bits and the rollout it drives diverges; measured across three platforms, iteration 1
+spread 0.024 m/s and 3.4 % (docs/RESULTS.md, "What replays bit for bit")."""
+
+
+@pytest.fixture(scope="module")
+def replay(tmp_path_factory):
+    """The README command's warm start and first EARLY_ITERATIONS iterations, replayed once."""
+    run_dir = tmp_path_factory.mktemp("replay")
+    config, recipe_config = recipe.parse(readme_training_command()[2:] + ["--run-dir",
+                                                                          str(run_dir)])
     result = train.train(config, recipe.Recipe(recipe_config, config),
                          stop_after=checkpoints.EARLY_ITERATIONS)
-    replayed = agent.load_checkpoint(result["checkpoint"])["early_digest"]
-    assert replayed == agent.load_checkpoint(agent.SHIPPED_POLICY)["early_digest"]
+    rows = list(csv.DictReader(open(result["log"])))
+    return agent.load_checkpoint(result["checkpoint"]), rows
+
+
+def shipped_log() -> list:
+    return list(csv.DictReader(open(agent.SHIPPED_POLICY.replace(".pt", "_log.csv"))))
+
+
+@pytest.mark.slow
+def test_the_replay_is_bit_for_bit_where_the_kernels_are_the_shipped_runs(replay):
+    state, _ = replay
+    shipped = agent.load_checkpoint(agent.SHIPPED_POLICY)
+    here, there = configs.kernels(), shipped.get("early_kernels")
+    if here != there:
+        pytest.skip(f"the shipped run was trained with the kernels {there}, these are {here}: "
+                    "bit for bit holds only on the same (test_..._within_tolerance checks here)")
+    assert state["early_digest"] == shipped["early_digest"]
+
+
+@pytest.mark.slow
+def test_the_replays_first_iteration_agrees_with_the_shipped_log_within_tolerance(replay):
+    _, rows = replay
+    mine, theirs = rows[0], shipped_log()[0]
+    assert mine["steps"] == theirs["steps"] and mine["entropy"] == theirs["entropy"]
+    along = [float(row["velocity_along_m_s"]) for row in (mine, theirs)]
+    assert abs(along[0] - along[1]) <= REPLAY_TOLERANCE["velocity_along_m_s"], along
+    loss = [float(row["value_loss"]) for row in (mine, theirs)]
+    assert abs(loss[0] / loss[1] - 1) <= REPLAY_TOLERANCE["value_loss"], loss

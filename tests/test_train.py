@@ -2,12 +2,12 @@ import csv
 import math
 import os
 
+import configs  # first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import pytest
 import torch
 
 import agent
-import configs
 import parallel
 import robot
 import rock
@@ -39,18 +39,55 @@ def test_ppo_loss_by_hand():
         actions=torch.tensor([[0.0], [1.0]]),
         # ratios 1.5, 0.5
         old_log_prob=torch.tensor([log_prob0 - math.log(1.5), log_prob1 - math.log(0.5)]),
-        old_value=torch.tensor([0.5, 0.0]),
         advantages=torch.tensor([1.0, 1.0]),
         returns=torch.tensor([2.0, 0.1]),
+        acted=torch.ones(2),
         clip=0.2,
         value_coef=1.0,
         entropy_coef=0.01,
     )
     assert parts["policy_loss"] == pytest.approx(-(1.2 + 0.5) / 2)  # ratio 1.5 clipped to 1.2
-    # clipped value 0.7 is worse: 1.3^2
-    assert parts["value_loss"] == pytest.approx((1.69 + 0.01) / 2)
+    assert parts["value_loss"] == pytest.approx((1.0 + 0.01) / 2)  # plain squared error, no clip
+    assert parts["clip_fraction"] == pytest.approx(1.0)           # both ratios outside [0.8, 1.2]
     assert parts["entropy"] == pytest.approx(0.5 + 0.5 * math.log(2 * math.pi))
-    assert loss.item() == pytest.approx(-0.85 + 0.85 - 0.01 * parts["entropy"], abs=1e-6)  # float32
+    assert loss.item() == pytest.approx(-0.85 + 0.505 - 0.01 * parts["entropy"], abs=1e-6)
+
+
+def test_a_coasting_sample_credits_nothing_but_the_critic_still_learns_from_it():
+    def loss_of(acted, advantage_of_the_second):
+        mean = torch.zeros(2, 1, requires_grad=True)
+        value = torch.tensor([0.0, 0.0], requires_grad=True)
+        loss, parts = train.ppo_loss(mean, torch.zeros(1), value, torch.tensor([[0.5], [-0.5]]),
+                                     train.gaussian_log_prob(torch.tensor([[0.5], [-0.5]]),
+                                                             torch.zeros(2, 1), torch.zeros(1)),
+                                     torch.tensor([2.0, advantage_of_the_second]),
+                                     torch.tensor([1.0, 3.0]), torch.tensor(acted), 0.2, 1.0, 0.0)
+        loss.backward()
+        return parts, mean.grad[:, 0].tolist(), value.grad.tolist()
+    parts, mean_grad, value_grad = loss_of([1.0, 0.0], 5.0)
+    # at ratio 1 the surrogate's gradient is -A (a - mean) / std^2 / (acted count 1) = -2 x 0.5
+    assert parts["policy_loss"] == pytest.approx(-2.0)            # the mean over the acted one
+    assert mean_grad == pytest.approx([-1.0, 0.0])                # the coasting sample: no push
+    assert value_grad == pytest.approx([-1.0, -3.0])              # 2 (V - R) / 2: both learn
+    assert loss_of([1.0, 0.0], -7.0)[0] == parts                  # its advantage does not matter
+    both = loss_of([1.0, 1.0], 5.0)
+    assert both[0]["policy_loss"] == pytest.approx(-(2.0 + 5.0) / 2)
+
+
+def test_explained_variance_by_hand():
+    returns = np.array([1.0, 2.0, 3.0, 4.0])
+    assert train.explained_variance(returns, returns) == 1.0
+    assert train.explained_variance(np.full(4, 2.5), returns) == pytest.approx(0.0)
+    # residuals 1, -1, 1, -1 (variance 1) against returns' variance 1.25
+    assert train.explained_variance(returns + [-1, 1, -1, 1], returns) == pytest.approx(0.2)
+
+
+def test_every_minibatch_split_covers_each_sample_exactly_once():
+    # chunk gives 3 parts of 2 for 6 samples asked into 4 (the PyTorch docs' own example)
+    assert len(torch.arange(6).chunk(4)) == 3
+    for n, k in ((10, 4), (2048, 4), (4096, 3), (7, 7)):
+        parts = torch.randperm(n).tensor_split(k)
+        assert len(parts) == k and sorted(torch.cat(parts).tolist()) == list(range(n))
 
 
 def tiny(tmp_path, **kw):
@@ -82,45 +119,6 @@ def test_tiny_training_checkpoints_loads_and_resumes(tmp_path):
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
 
 
-def test_privileged_values_are_the_terrain_true_velocity_and_gain():
-    env = rock.RockEnv(terrain="rough", randomize=True, coast_steps=0)
-    try:
-        env.reset(seed=5)
-        for _ in range(30):
-            info = env.step([1.0])[4]
-        values = parallel.privileged(env, info)
-        along, state = env.command, env.state()
-        across = np.array([-along[1], along[0]])
-        velocity = np.asarray(state.linear[:2])
-        expected = [1.0, velocity @ along, velocity @ across, env.mean_velocity @ along,
-                    env.mean_velocity @ across, env.gain - 3.0]
-        assert values.shape == (parallel.PRIVILEGED_SIZE,)
-        np.testing.assert_allclose(values, expected, rtol=1e-5, atol=1e-6)
-        assert abs(values[1]) > 0.01 and values[5] != 0.0         # moving; a randomised gain
-    finally:
-        env.close()
-
-
-def test_the_actor_reads_the_observation_and_only_the_critic_the_privileged_values():
-    torch.manual_seed(0)
-    model = agent.ActorCritic(hidden=(8,), critic_extra=parallel.PRIVILEGED_SIZE)
-    obs = torch.rand(3, rock.OBS_SIZE + parallel.PRIVILEGED_SIZE)
-    other = obs.clone()
-    other[:, rock.OBS_SIZE:] += 1.0
-    (mean, value), (mean2, value2) = model(obs), model(other)
-    assert torch.equal(mean, mean2) and not torch.allclose(value, value2)
-
-
-def test_a_privileged_critic_run_trains_and_ships_an_actor_of_the_papers_inputs(tmp_path):
-    result = train.train(tiny(tmp_path, privileged_critic=True))
-    state = agent.load_checkpoint(result["checkpoint"])
-    assert state["critic_extra"] == parallel.PRIVILEGED_SIZE
-    assert state["model"]["critic.0.weight"].shape[1] == rock.OBS_SIZE + parallel.PRIVILEGED_SIZE
-    assert state["model"]["actor.0.weight"].shape[1] == rock.OBS_SIZE
-    policy = agent.load_policy(result["checkpoint"])
-    assert -1 <= policy(np.zeros(rock.OBS_SIZE, np.float32))[0] <= 1
-
-
 def test_same_seed_same_first_iteration_losses(tmp_path):
     a = train.train(tiny(tmp_path / "a", total_steps=64))["first_losses"]
     b = train.train(tiny(tmp_path / "b", total_steps=64))["first_losses"]
@@ -132,7 +130,7 @@ def test_same_seed_same_first_iteration_losses(tmp_path):
 def test_wrong_shape_checkpoint_raises(tmp_path):
     result = train.train(tiny(tmp_path, total_steps=64, hidden="32,16"))
     assert agent.load_policy(result["checkpoint"]).model.hidden == (32, 16)  # the shape it stores
-    with pytest.raises(ValueError, match="other settings.*'hidden': \\('32,16', '512,256,128'\\)"):
+    with pytest.raises(ValueError, match="other settings.*'hidden': \\('512,256,128', '32,16'\\)"):
         train.train(tiny(tmp_path, total_steps=128, resume=result["checkpoint"]))
     state = torch.load(result["checkpoint"], weights_only=True)
     state["obs_spec"] = state["obs_spec"][::-1]
@@ -184,7 +182,7 @@ def test_resume_restores_the_checkpoints_settings_and_keeps_each_log_row_once(tm
     torch.save(state, first["checkpoint"])
     config = train.config_from_args({"resume": first["checkpoint"], "total_steps": 4 * 64})
     assert config.run_dir == str(tmp_path / "run") and config.checkpoint_every == 2
-    with pytest.raises(SystemExit, match="num_envs"):
+    with pytest.raises(ValueError, match="num_envs"):
         train.config_from_args({"resume": first["checkpoint"], "num_envs": 8})
     train.train(config)
     rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
