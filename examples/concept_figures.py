@@ -5,8 +5,8 @@ pages quote (a worked projection angle, a worked GAE, the int8 input grid, layer
     python examples/concept_figures.py --docs   # the same into docs/concepts/
 
 Figures: projection_geometry.png and projection_singularity.png (robot.projection_angle, paper
-eq. 1-2), body_frame.png (shell.make_shell, robot.OBS_SPEC), ppo_clip_gae.png (train.ppo_loss's
-surrogate, train.compute_gae's weights, the KL rule of train.update), teacher_ramp.png
+eq. 1-2), body_frame.png (shell.make_shell, robot.OBS_SPEC), ppo_clip_gae.png (the formulas of
+train.ppo_loss's clipped surrogate, GAE's weights and train.update's KL rule), teacher_ramp.png
 (recipe.projection_actions), int8_input.png and equalisation.png (deploy.quantize,
 deploy.equalize on the shipped policy).
 """
