@@ -1,4 +1,7 @@
-"""The learning curve of a training run, from its log.csv: return and velocity along the command.
+"""The learning curve of a training run, from its log.csv: return and velocity along the command,
+and PPO's health beside them: the KL of each update, its clip fraction and the critic's explained
+variance (a healthy run keeps the KL near its target, the clip fraction at 0.05-0.3 and the explained
+variance well above 0).
 
     python examples/learning_curve.py runs/ppo/log.csv            # writes runs/learning_curve/*.png
     python examples/learning_curve.py runs/ppo/log.csv --baseline 0.16
@@ -30,22 +33,42 @@ def run(log_csv, baseline_m_s=None, out_dir=None) -> dict:
     import matplotlib.pyplot as plt
     log = read_log(log_csv)
     steps = [s / 1e6 for s in log["steps"]]
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.5))
+    health = all(key in log for key in ("kl", "clip_fraction", "explained_variance"))
+    fig, axes = plt.subplots(2 if health else 1, 2, figsize=(10, 7 if health else 3.5),
+                             squeeze=False)
+    (ax1, ax2) = axes[0]
     finished = [(s, r) for s, r in zip(steps, log["mean_return"]) if not math.isnan(r)]
     ax1.plot([s for s, _ in finished], [r for _, r in finished])
     ax1.set_xlabel("environment steps (millions)")
     ax1.set_ylabel("mean return of the last 50 episodes")
     along = np.array(log["velocity_along_m_s"])
-    ax2.plot(steps, along, color="tab:blue", alpha=0.3, lw=0.8, label="training rollouts")
     window = min(20, len(along))                      # the trend under the rollout-to-rollout noise
-    smooth = np.convolve(along, np.ones(window) / window, mode="valid")
-    ax2.plot(steps[window - 1:], smooth, color="tab:blue", lw=2,
-             label=f"mean of {window} iterations")
+
+    def trend(ax, values, color, label):
+        ax.plot(steps, values, color=color, alpha=0.3, lw=0.8)
+        smooth = np.convolve(values, np.ones(window) / window, mode="valid")
+        ax.plot(steps[window - 1:], smooth, color=color, lw=2, label=label)
+
+    trend(ax2, along, "tab:blue", f"training rollouts, mean of {window} iterations")
     if baseline_m_s is not None:
         ax2.axhline(baseline_m_s, color="grey", ls="--", label=f"baseline {baseline_m_s:.3f} m/s")
     ax2.set_xlabel("environment steps (millions)")
     ax2.set_ylabel("velocity along the command (m/s)")
     ax2.legend(fontsize=8)
+    if health:
+        ax3, ax4 = axes[1]
+        trend(ax3, np.array(log["kl"]), "tab:red", "KL of the update (mean of minibatches)")
+        trend(ax3, np.array(log["clip_fraction"]) / 10, "tab:green", "clip fraction / 10")
+        ax3.set_xlabel("environment steps (millions)")
+        ax3.set_ylabel("KL; clip fraction / 10")
+        ax3.legend(fontsize=8)
+        trend(ax4, np.array(log["explained_variance"]), "tab:purple",
+              f"explained variance, mean of {window} iterations")
+        ax4.axhline(0.0, color="grey", ls=":", lw=0.8)
+        ax4.set_ylim(-0.5, 1.05)
+        ax4.set_xlabel("environment steps (millions)")
+        ax4.set_ylabel("the critic's explained variance")
+        ax4.legend(fontsize=8)
     name = os.path.splitext(os.path.basename(log_csv))[0]            # a run's log.csv: its run
     if name == "log":
         name = os.path.basename(os.path.dirname(os.path.abspath(log_csv)))

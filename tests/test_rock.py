@@ -294,13 +294,14 @@ def test_waypoint_commands_point_at_the_target_and_move_on_when_reached():
         distance = np.linalg.norm(target - info["position"][:2])
         assert 1.0 <= distance <= 3.0 and np.all(np.abs(target) <= 2.0)
         for _ in range(5):
+            seen = env.command.copy()
             obs, _, _, _, info = env.step(np.array([0.5]))
             towards = (target - info["position"][:2]) / np.linalg.norm(
                 target - info["position"][:2]
             )
-            np.testing.assert_allclose(info["command"], towards, atol=1e-9)
-            # the observed command is that one
-            np.testing.assert_allclose(obs[1:3], towards, atol=1e-6)
+            np.testing.assert_allclose(env.command, towards, atol=1e-9)   # the next command
+            np.testing.assert_allclose(obs[1:3], towards, atol=1e-6)       # is the observed one
+            np.testing.assert_array_equal(info["command"], seen)    # the step's: its action saw
         position, quat = p.getBasePositionAndOrientation(env.robot, physicsClientId=env.client)
         p.resetBasePositionAndOrientation(
             env.robot, [target[0] + 0.1, target[1], position[2]], quat, physicsClientId=env.client
@@ -376,7 +377,7 @@ def test_tape_commands_point_ahead_on_the_tape_and_a_new_tape_is_laid_on_resampl
             position = np.asarray(info["position"][:2])
             ahead = start + ((position - start) @ along + 0.5) * along
             towards = (ahead - position) / np.linalg.norm(ahead - position)
-            np.testing.assert_allclose(info["command"], towards, atol=1e-9)
+            np.testing.assert_allclose(env.command, towards, atol=1e-9)    # the next command
             np.testing.assert_allclose(obs[1:3], towards, atol=1e-6)
         for _ in range(10):
             obs, _, _, _, info = env.step(np.array([1.0]))
