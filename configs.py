@@ -39,7 +39,10 @@ def _has_avx2() -> bool:
 
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-if platform.machine().lower() in ("x86_64", "amd64") and _has_avx2():
+NATIVE = os.environ.get("ROCK_KERNELS") == "native"
+"""ROCK_KERNELS=native leaves every library to pick its own kernels (examples/kernels.py measures
+what the pin costs and changes)."""
+if not NATIVE and platform.machine().lower() in ("x86_64", "amd64") and _has_avx2():
     for _name, _value in AVX2_KERNELS.items():
         os.environ.setdefault(_name, _value)
 
