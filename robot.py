@@ -152,8 +152,9 @@ def projection_angle(quat_xyzw, direction, motor_angle=None) -> float:
 
     theta = atan2(u_x d_y - u_y d_x, v_y d_x - v_x d_y), plus pi when w_z < 0 (eq. 2). With
     motor_angle, theta is unwrapped to the equivalent angle nearest it (the rotation the motor
-    should make). When the motor axis is horizontal (w_z = 0) every theta projects onto the line of
-    d and the sign flips: the singularity that stops a spherical shell (docs/DESIGN.md)."""
+    should make). At w_z = 0 the branch flips with rounding: with d along the rolling direction
+    (perpendicular to w) every theta projects onto the line of d (atan2(0, 0)), otherwise theta
+    jumps by pi. That singularity leaves a spherical shell to rounding (docs/DESIGN.md)."""
     rotation = rotation_matrix(quat_xyzw)
     u, v, w = rotation[:, 0], rotation[:, 1], rotation[:, 2]
     dx, dy = direction
