@@ -88,6 +88,9 @@ def test_the_replay_is_bit_for_bit_where_the_kernels_are_the_shipped_runs(replay
 def test_the_replays_first_iteration_agrees_with_the_shipped_log_within_tolerance(replay):
     _, rows = replay
     mine, theirs = rows[0], shipped_log()[0]
+    print(f"first iteration, replayed under {configs.kernels()}: v.d {mine['velocity_along_m_s']} "
+          f"m/s, value loss {mine['value_loss']}; shipped: {theirs['velocity_along_m_s']}, "
+          f"{theirs['value_loss']}")
     assert mine["steps"] == theirs["steps"] and mine["entropy"] == theirs["entropy"]
     along = [float(row["velocity_along_m_s"]) for row in (mine, theirs)]
     assert abs(along[0] - along[1]) <= REPLAY_TOLERANCE["velocity_along_m_s"], along
