@@ -13,8 +13,8 @@ HEAVY = ("numpy", "torch", "gymnasium", "pybullet", "matplotlib", "tensorflow")
 
 def test_every_module_imports_configs_before_numpy_or_torch():
     late = []
-    for path in glob.glob(os.path.join(ROOT, "*.py")) + glob.glob(os.path.join(ROOT, "*", "*.py")):
-        if path.endswith("configs.py") or ".venv" in path:
+    for path in glob.glob(os.path.join(ROOT, "**", "*.py"), recursive=True):
+        if path.endswith("configs.py") or ".venv" in path or "/runs/" in path:
             continue
         names = []
         for node in ast.parse(open(path).read()).body:                   # top-level imports

@@ -23,6 +23,7 @@
 # %%
 import math
 
+import configs  # first: it pins the CPU kernels before numpy and torch load
 import matplotlib.pyplot as plt
 import numpy as np
 import torch

@@ -26,6 +26,7 @@
 # %%
 import os
 
+import configs  # first: it pins the CPU kernels before numpy and torch load
 import matplotlib.pyplot as plt
 import numpy as np
 

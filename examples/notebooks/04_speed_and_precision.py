@@ -23,6 +23,7 @@
 # About a minute. Make it with `jupytext --to ipynb examples/notebooks/04_speed_and_precision.py`.
 
 # %%
+import configs  # first: it pins the CPU kernels before numpy and torch load
 import matplotlib.pyplot as plt
 import numpy as np
 
