@@ -127,7 +127,7 @@ plt.show()
 # %% [markdown]
 # ## Load the shipped policy
 #
-# The repository ships a policy trained with PPO and the teacher recipe (about 20 minutes on two
+# The repository ships a policy trained with PPO and the teacher recipe (about 21 minutes on two
 # cores; notebook 2 shows the training). `agent.load_policy()` loads it, so no lesson waits on
 # training. It is a controller like the projection controller: observation in, action out.
 

@@ -15,7 +15,7 @@
 #
 # `train.py` is proximal policy optimisation (PPO) in plain PyTorch. This notebook computes its
 # two pure functions by hand (`compute_gae`, `ppo_loss`), runs a training run of a few seconds to
-# show the loop and its log, then loads the shipped policy (trained for 20 minutes) and looks at its
+# show the loop and its log, then loads the shipped policy (trained for 21 minutes) and looks at its
 # learning curve and at what its value function predicts. About a minute in all.
 #
 # Make it with `jupytext --to ipynb examples/notebooks/02_ppo.py`; files go under `runs/`.
@@ -108,7 +108,7 @@ print({key: log[key] for key in ("steps", "velocity_along_m_s", "policy_loss", "
 # ## Load the shipped policy, and its learning curve
 #
 # The shipped policy is 3.0 M steps of the teacher recipe (`recipe.py`: start from a copy of the
-# projection controller, then PPO with an imitation term), 20 minutes on two cores. Its log is in
+# projection controller, then PPO with an imitation term), 21 minutes on two cores. Its log is in
 # the repository. The dashed line is the projection controller's velocity along the command on
 # rough ground (0.16-0.18 m/s in `docs/RESULTS.md`); the training rollouts mix flat and rough
 # ground and the exploration noise, so the line is a landmark, not a score.
@@ -129,9 +129,11 @@ plt.show()
 # 10 s, where the return is not cut short by the episode's end). The critic sees only the
 # observation, not the terrain, the friction or the motor gain that domain randomisation drew, so
 # it can only predict what such states earn over the draws it was trained on: here far below the
-# nominal robot's return on flat ground, above a randomised draw's. `V` is also an expectation
-# over what may come (a new random command every 3-5 s), so one episode's return scatters round
-# it; the printed correlations say how much of an episode's course the critic foresees.
+# nominal robot's return on flat ground, much nearer the randomised draws'. `V` is also an
+# expectation over what may come (a new random command every 3-5 s), so one episode's return
+# scatters round it; the printed correlations say how much of an episode's course the critic
+# foresees. The learning curve's explained variance (0.8 above) is measured against GAE's returns,
+# which lean on `V` itself after a few steps (`lambda` 0.9), not against a whole episode's return.
 
 # %%
 gamma = 0.995

@@ -37,8 +37,10 @@ from examples import compare, rectangle
 # Rows of `docs/RESULTS.md`, section Training: "Levers tried for one policy that wins on both"
 # (training seed 0 and 600 k steps unless named, 100 paired held-out episodes from seed 200001; the
 # controller there: 0.176 m/s, 0.210 m), the gated imitation's two more seeds, and the plain-PPO
-# seed study (training seeds 0-4, 400 episodes each). The
-# drift=-200 run, which learnt to stand still (0.006 m/s, no lap), is left out.
+# seed study (training seeds 0-4, 400 episodes each), all trained by the code of commit f75db9c,
+# before "PPO's fixes" (some of their options have since been removed); the shipped policy, trained
+# after them, from the held-out comparison (400 episodes). The drift=-200 run, which learnt to stand
+# still (0.006 m/s, no lap), is left out.
 
 # %%
 controller = (0.176, 0.210)
@@ -64,14 +66,14 @@ ax.add_patch(plt.Rectangle((1.5 * controller[0], 0.1), 0.1, 0.8 * controller[1] 
                            color="tab:green", alpha=0.2, label="the target: 1.5 x faster, 0.8 x "
                            "the cross-track"))
 speeds, errors = np.array(list(levers.values())).T
-ax.scatter(speeds, errors, color="tab:blue", label="one lever, one training seed")
+ax.scatter(speeds, errors, color="tab:blue", label="a lever, one training seed (f75db9c)")
 for name, offset in labelled.items():
     ax.annotate(name, levers[name], fontsize=7, xytext=offset, textcoords="offset points")
 ppo = np.array(plain_ppo_seeds)
 ax.scatter(ppo[:, 0], np.minimum(ppo[:, 1], 2.9), marker="s", color="tab:orange",
-           label="plain PPO, training seeds 0-4 (seed 4 at 22 m, drawn at the top)")
+           label="plain PPO (f75db9c), training seeds 0-4 (seed 4 at 22 m, drawn at the top)")
 ax.scatter(*controller, marker="*", s=250, color="black", label="projection controller")
-ax.scatter(0.179, 0.215, marker="D", color="tab:red", label="shipped policy (400 episodes)")
+ax.scatter(0.168, 0.278, marker="D", color="tab:red", label="shipped policy (400 episodes)")
 ax.set_yscale("log")
 ax.set_xlim(0.1, 0.3)
 ax.set_ylim(0.1, 3.0)
@@ -124,9 +126,10 @@ plt.show()
 #
 # Cross-track error round the rectangle on seeds 0 and 1 (the robot's start roll and pendulum
 # angle differ), each lap given 60 s. Over seeds 0-4 `docs/RESULTS.md` has the controller at
-# 0.210 m (one lap of five stalls) and the shipped policy at 0.215 m: on the rectangle the learned
-# policy is as precise as the controller, no more. Two laps are two samples: a single lap's time
-# and error can differ from machine to machine, as the chaotic closed loop amplifies rounding.
+# 0.210 m (one lap of five stalls) and the shipped policy at 0.278 m (one of five stalls too): on
+# the rectangle the learned policy is no more precise than the controller. Two laps are two
+# samples, and a single lap's time and error can differ from machine to machine, as the chaotic
+# closed loop amplifies the last bits of the arithmetic.
 
 # %%
 for name in ("projection", "policy"):
