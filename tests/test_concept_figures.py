@@ -9,6 +9,7 @@ import robot
 
 
 def test_concept_figures_are_written_and_their_numbers_hold(tmp_path):
+    pytest.importorskip("deploy")                 # the int8 figures need the deploy extra
     from examples import concept_figures
     result = concept_figures.run(out_dir=str(tmp_path), calibration_episodes=1)
     for name, path in result["paths"].items():
