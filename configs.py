@@ -27,7 +27,7 @@ AVX2_KERNELS = {"MKL_CBWR": "AVX2", "ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_C
                 "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"}
 SECOND_KERNELS = {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "default",
                   "ONEDNN_MAX_CPU_ISA": "SSE41", "NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4"}
-"""The kernels of a CPU without AVX2 (SSE2 to SSE4.2), which .ci/run runs the tests on a second time."""
+"""The kernels of a CPU without AVX2 (SSE2 to SSE4.2): .ci/run runs the tests on them again."""
 
 
 def _has_avx2() -> bool:
@@ -95,7 +95,7 @@ def add_config_flags(parser, cls):
             parser.add_argument(flag, type=type(f.default), default=argparse.SUPPRESS, help=text)
 
 
-if __name__ == "__main__":   # python configs.py ARGS: python ARGS with the kernels of SECOND_KERNELS
+if __name__ == "__main__":       # python configs.py ARGS: python ARGS under SECOND_KERNELS
     import subprocess
     import sys
     sys.exit(subprocess.call([sys.executable, *sys.argv[1:]], env={**os.environ,

@@ -170,21 +170,14 @@ class Extension:
         return {}
 
 
-def robot_terrains(config: TrainConfig) -> list:
-    """The terrain of each robot: config.terrains given out in turn."""
-    terrains = config.terrains.split(",")
-    return [terrains[i % len(terrains)] for i in range(config.num_envs)]
-
-
 def robot_specs(config: TrainConfig, seed_offset: int = 0) -> list:
     """(RockEnv keyword arguments, first reset seed) of each robot: terrains and command modes
-    given out in turn, robot i seeded with seed + 1000 i + seed_offset."""
-    modes, weights = config.command_modes.split(","), robot.reward_weights(config.reward)
-    return [({"terrain": terrain, "command_mode": modes[i % len(modes)],
-              "randomize": config.randomize, "reward_weights": weights,
-              **({} if config.coast else {"coast_steps": 0})},
-             config.seed + 1000 * i + seed_offset)
-            for i, terrain in enumerate(robot_terrains(config))]
+    given out in turn, robot i seeded with seed + 1000 i + seed_offset (a resume's: new robots)."""
+    terrains, modes = config.terrains.split(","), config.command_modes.split(",")
+    return [({"terrain": terrains[i % len(terrains)], "command_mode": modes[i % len(modes)],
+              "randomize": config.randomize, "reward_weights": robot.reward_weights(config.reward),
+              **({} if config.coast else {"coast_steps": 0})}, config.seed + 1000 * i + seed_offset)
+            for i in range(config.num_envs)]
 
 
 def collect_rollout(model, envs, obs, steps):
@@ -280,7 +273,7 @@ def update(model, optimizer, buf, config, extension, iteration, iterations, lr) 
 
 
 PROGRESS = ("columns: iteration/of | environment steps | steps/s overall (rollout alone) | mean\n"
-            "return of the last 50 finished episodes ('-' until one ends) | mean velocity along\n"
+            "return of the last 50 finished episodes (nan until one ends) | mean velocity along\n"
             "the command in the rollout | action std | learning rate | KL of the update from the\n"
             "rollout's policy | clip fraction | the critic's explained variance | time left")
 
@@ -295,8 +288,7 @@ def train(config: TrainConfig, extension: Extension | None = None, stop_after: i
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     run = checkpoints.Run(config, extension.settings(), model, optimizer)  # or resumes one
     batch = config.num_envs * config.steps_per_env
-    # a resumed run gets fresh robots (seed_offset)
-    envs = parallel.VecRock(robot_specs(config, seed_offset=run.iteration), config.num_workers)
+    envs = parallel.VecRock(robot_specs(config, run.iteration), config.num_workers)
     returns_seen, parts = [], {}
     try:
         with run:
@@ -317,21 +309,20 @@ def train(config: TrainConfig, extension: Extension | None = None, stop_after: i
                 run.steps += batch
                 dt = time.time() - t0
                 mean_return = float(np.mean(returns_seen)) if returns_seen else float("nan")
-                shown = f"{mean_return:7.2f}" if returns_seen else "      -"
                 along, std = float(buf["along"].mean()), model.log_std.exp().item()
                 print(f"it {run.iteration:4d}/{iterations} | steps {run.steps:9d} | "
-                      f"{batch / dt:6.0f} steps/s (sim {batch / t_sim:6.0f}) | return {shown} | "
-                      f"v.d {along:+.3f} m/s | std {std:.2f} | lr {run.lr:.1e} | "
-                      f"kl {parts['kl']:.4f} | clip {parts['clip_fraction']:.2f} | "
+                      f"{batch / dt:6.0f} steps/s (sim {batch / t_sim:6.0f}) | return "
+                      f"{mean_return:7.2f} | v.d {along:+.3f} m/s | std {std:.2f} | lr "
+                      f"{run.lr:.1e} | kl {parts['kl']:.4f} | clip {parts['clip_fraction']:.2f} | "
                       f"ev {parts['explained_variance']:+.2f} | left "
                       f"{(iterations - run.iteration) * dt / 60:5.1f} min", flush=True)
-                run.log({"iteration": run.iteration, "steps": run.steps,
-                         "steps_per_s": round(batch / dt), "sim_steps_per_s": round(batch / t_sim),
-                         "mean_return": round(mean_return, 4), "velocity_along_m_s": round(along, 4),
+                run.log({"iteration": run.iteration, "steps": run.steps, "steps_per_s":
+                         round(batch / dt), "sim_steps_per_s": round(batch / t_sim), "mean_return":
+                         round(mean_return, 4), "velocity_along_m_s": round(along, 4),
                          **{k: round(v, 6) for k, v in parts.items()}, "lr": run.lr,
                          "std": round(std, 4), "elapsed_s": round(run.elapsed_s(), 1)})
-                losses = [v for k, v in parts.items() if k != "explained_variance"]
-                if not all(map(math.isfinite, (*losses, std))):
+                if not all(math.isfinite(v) for k, v in {**parts, "std": std}.items()
+                           if k != "explained_variance"):
                     raise FloatingPointError(f"iteration {run.iteration}: the loss is not finite "
                                              f"({parts}); lower learning_rate or entropy_coef")
                 if run.iteration % config.checkpoint_every == 0:
@@ -347,17 +338,16 @@ def resume_config(path, total_steps=None, given: dict | None = None) -> TrainCon
     """The TrainConfig a checkpoint was trained with, set to resume from it (optionally longer);
     given settings (flags) may not contradict it (checkpoints.check_resume)."""
     given = {**(given or {}), **({"total_steps": total_steps} if total_steps else {})}
-    state = checkpoints.check_resume(path, given, TrainConfig.__dataclass_fields__)
-    return TrainConfig(**{**state["config"], "resume": str(path),
-                          "total_steps": given.get("total_steps") or state["config"]["total_steps"]})
+    saved = checkpoints.check_resume(path, given, TrainConfig.__dataclass_fields__)["config"]
+    return TrainConfig(**{**saved, "resume": str(path),
+                          "total_steps": given.get("total_steps") or saved["total_steps"]})
 
 
 def config_from_args(args: dict) -> TrainConfig:
     """TrainConfig from the flags given; with --resume, the checkpoint's own settings, which a given
     flag may not contradict (total_steps excepted)."""
-    if not args.get("resume"):
-        return TrainConfig(**args)
-    return resume_config(args["resume"], args.get("total_steps"), args)
+    resume = args.get("resume")
+    return resume_config(resume, args.get("total_steps"), args) if resume else TrainConfig(**args)
 
 
 if __name__ == "__main__":

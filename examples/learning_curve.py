@@ -1,7 +1,7 @@
 """The learning curve of a training run, from its log.csv: return and velocity along the command,
 and PPO's health beside them: the KL of each update, its clip fraction and the critic's explained
-variance (a healthy run keeps the KL near its target, the clip fraction at 0.05-0.3 and the explained
-variance well above 0).
+variance (a healthy run keeps the KL near its target, the clip fraction at 0.05-0.3 and the
+explained variance well above 0).
 
     python examples/learning_curve.py runs/ppo/log.csv            # writes runs/learning_curve/*.png
     python examples/learning_curve.py runs/ppo/log.csv --baseline 0.16
