@@ -40,6 +40,42 @@ OBS_SCALES = np.array([scale for _, scale in OBS_SPEC])
 OBS_INDEX = {name: i for i, (name, _) in enumerate(OBS_SPEC)}       # name -> column, newest frame
 
 
+FIRMWARE_BUDGET_US = {
+    "call": 1,                 # micros(), millis() and other short calls (est.)
+    "imu_report": 600,         # one GIRV report at 400 kHz: (5 + 19) bytes x 9 bits + driver (est.)
+    "imu_poll": 200,           # a poll that finds no report: the 4-byte header read (est.)
+    "imu_begin": 350_000,      # begin_I2C: i2chal_open's delay(300) and the reset advert (est.)
+    "i2c_probe": 50,           # an address-only write (est.)
+    "uart_byte": 87,           # 115200 8N1: 10 bits a byte, 86.8 us
+    "motor_latency": 0,        # the module's own time to answer: unknown, a fault sets it
+    "decide": 50,              # link, safety decision, observation: a few hundred flops (est.)
+    "inference_ram": 1000,     # 187,008 MACs with ESP-NN, weights in internal RAM (est., upper)
+    "inference_flash": 6500,   # the same, weights read through the flash cache (est.)
+    "radio_send": 50,          # esp_now_send queues the telemetry (est.)
+    "boot": 300_000,           # reset to setup(): ROM, bootloader, the Arduino core (est.)
+}
+"""The firmware's timing budget (firmware/README.md, "Timing budget"), microseconds per call: the
+host-compiled sketch (sitl.py) advances its virtual time by these, and firmware_delay_s derives
+the simulator's action_delay_s from them."""
+
+
+def firmware_delay_s(mode="projection", model_in="ram", budget=FIRMWARE_BUDGET_US) -> float:
+    """Step start to the new voltage at the motor module, seconds, by the budget: the angle reply
+    (7-byte request for the velocity, its 11-byte reply, then the angle's 11 bytes on the
+    module's line), the step's computation, inference in policy mode, the 11-byte command."""
+    if mode not in ("projection", "policy") or model_in not in ("ram", "flash"):
+        raise ValueError(f"mode={mode!r} must be 'projection' or 'policy', model_in={model_in!r} "
+                         "'ram' or 'flash'")
+    byte_us = budget["uart_byte"]
+    angle_in_us = (7 + 11 + 11) * byte_us + budget["motor_latency"]
+    inference_us = budget[f"inference_{model_in}"] if mode == "policy" else 0
+    return (angle_in_us + budget["decide"] + inference_us + 11 * byte_us) * 1e-6
+
+
+FIRMWARE_DELAY_S = 0.003 * round(firmware_delay_s() / 0.003)
+"""firmware_delay_s() in projection mode (3.5 ms) on the 3 ms physics grid: 3 ms."""
+
+
 @dataclass
 class RockParams:
     """Physical model. Defaults from the real robot's parts (docs/DESIGN.md)."""
@@ -82,9 +118,9 @@ class RockParams:
     firmware_loop: bool = False
     """Model the firmware's loop: the voltage law once per control step, from the motor speed read
     at the step's start, applied action_delay_s later (False: the law at every physics step)."""
-    action_delay_s: float = 0.003
-    """With firmware_loop, sensing to action: the firmware's estimated 3.3-4 ms (firmware/README.md,
-    timing budget) on the 3 ms physics grid; randomised 0.5-2x with domain randomisation."""
+    action_delay_s: float = FIRMWARE_DELAY_S
+    """With firmware_loop, step start to the new voltage: FIRMWARE_DELAY_S, the firmware's budget
+    (firmware_delay_s) on the 3 ms physics grid; randomised 0.5-2x with domain randomisation."""
 
     def __post_init__(self):
         shell.check_ranges(self, {
