@@ -1,0 +1,10 @@
+// Host stand-in for arduino-esp32's WiFi.h: the station mode and the MAC, nothing else.
+#pragma once
+#include <Arduino.h>
+#define WIFI_STA 1
+class WiFiClass {
+ public:
+  bool mode(int) { return true; }
+  String macAddress() { return String("24:6F:28:00:00:02"); }
+};
+inline WiFiClass WiFi;

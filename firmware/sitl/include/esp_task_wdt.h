@@ -1,0 +1,15 @@
+// Host stand-in for ESP-IDF 5.x's task watchdog (esp_task_wdt.h): world.cpp panics (reboots) when
+// a subscribed task has not reset it for timeout_ms.
+#pragma once
+#include <esp_system.h>
+typedef struct { uint32_t timeout_ms; uint32_t idle_core_mask; bool trigger_panic; }
+    esp_task_wdt_config_t;
+inline esp_err_t esp_task_wdt_init(const esp_task_wdt_config_t* c) {
+  world_wdt_configure(c->timeout_ms);
+  return ESP_OK;
+}
+inline esp_err_t esp_task_wdt_reconfigure(const esp_task_wdt_config_t* c) {
+  return esp_task_wdt_init(c);
+}
+inline esp_err_t esp_task_wdt_add(void*) { world_wdt_add(); return ESP_OK; }
+inline esp_err_t esp_task_wdt_reset() { world_wdt_feed(); return ESP_OK; }

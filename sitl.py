@@ -1,0 +1,321 @@
+"""The firmware in the loop: firmware/rock/rock.ino itself, compiled on the host with g++ against
+the stand-ins of firmware/sitl/include, steering the simulated robot (rock.RockEnv).
+
+    python -c "import sitl; s = sitl.Sitl(); s.boot(); s.run_until(2e6); print(s.serial())"
+
+The sketch runs as a coroutine in a world (firmware/sitl/world.cpp) whose time is virtual: every
+call the sketch makes costs its entry of robot.FIRMWARE_BUDGET_US. The world holds what outlives a
+reboot (the motor module, the BNO085, the radio); the sketch is loaded from a fresh copy of its
+shared library at every boot, so a restart re-runs setup() from fresh file-scope state. Inference
+runs the model bytes the sketch passes to its interpreter in the host's TFLite Micro (the
+tflite-micro package: the microcontroller's kernels). One Sitl at a time in a process: the world's
+state is the library's.
+
+Coupling to the 3 ms physics (cosimulate): at each physics step k the world's sensors are set to
+the state at t_k, the sketch runs to t_k + 1.5 ms, and the module's output then drives the step
+[t_k, t_k + 3 ms): what the firmware reads and writes goes to the nearest physics step.
+"""
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+
+import numpy as np
+
+import robot
+import rock
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+FIRMWARE = os.path.join(HERE, "firmware")
+SITL_DIR = os.path.join(FIRMWARE, "sitl")
+STATION_MAC = "24:6F:28:00:00:01"
+"""The station the world's radio speaks as (world.cpp); the SITL build pairs the sketch with it."""
+STOP, PROJECTION, POLICY = 0, 1, 2
+_ACTIVE = []
+
+
+def _sources():
+    core = os.path.join(FIRMWARE, "libraries", "rock_core", "src")
+    files = [os.path.join(FIRMWARE, "rock", name) for name in ("rock.ino", "model_data.cc",
+                                                              "model_data.h")]
+    files += [os.path.join(core, name) for name in ("rock_core.h", "rock_config.h")]
+    for folder, _, names in os.walk(SITL_DIR):
+        files += [os.path.join(folder, n) for n in sorted(names) if n.endswith((".h", ".hpp",
+                                                                                ".cpp"))]
+    return sorted(files)
+
+
+def build(out_dir=None) -> dict:
+    """Compiles world.so and sketch.so (rock.ino as committed) with g++, into out_dir (default: a
+    folder under the system's temporary directory named by the sources' hash, reused while they
+    are unchanged). The sketch is paired with STATION_MAC through a copy of rock_config.h and a
+    rock_secrets.h of random keys in the build folder, beside a copy of rock_core.h (its
+    "rock_config.h" is looked up beside it)."""
+    if shutil.which("g++") is None:
+        raise RuntimeError("sitl.build needs g++ on the PATH")
+    digest = hashlib.sha256(b"".join(open(f, "rb").read() for f in _sources())).hexdigest()[:12]
+    out_dir = out_dir or os.path.join(tempfile.gettempdir(), f"rock-sitl-{digest}")
+    paths = {"world": os.path.join(out_dir, "world.so"),
+             "sketch": os.path.join(out_dir, "sketch.so")}
+    if all(os.path.exists(p) for p in paths.values()):
+        return paths
+    import firmware
+    os.makedirs(out_dir, exist_ok=True)
+    core = os.path.join(FIRMWARE, "libraries", "rock_core", "src")
+    shutil.copy(os.path.join(core, "rock_core.h"), out_dir)
+    mac = ", ".join(f"0x{b:02X}" for b in firmware.parse_mac(STATION_MAC))
+    config = open(os.path.join(core, "rock_config.h")).read().split("\n")
+    config = [f"static const uint8_t ROCK_STATION_MAC[6] = {{{mac}}};"
+              if line.startswith("static const uint8_t ROCK_STATION_MAC") else line
+              for line in config]
+    with open(os.path.join(out_dir, "rock_config.h"), "w") as f:
+        f.write("\n".join(config))
+    with open(os.path.join(out_dir, "rock_secrets.h"), "w") as f:
+        f.write(firmware.secrets_file("24:6F:28:00:00:02"))
+    flags = ["g++", "-std=c++17", "-O1", "-fPIC", "-shared", "-Wall", "-Wextra",
+             "-Wno-unused-parameter"]
+    subprocess.run(flags + [os.path.join(SITL_DIR, "world.cpp"), "-o", paths["world"]],
+                   check=True)
+    subprocess.run(flags + ["-I", os.path.join(SITL_DIR, "include"), "-I", out_dir, "-I",
+                            os.path.join(FIRMWARE, "rock"), os.path.join(SITL_DIR, "sketch.cpp"),
+                            os.path.join(FIRMWARE, "rock", "model_data.cc"), "-o",
+                            paths["sketch"]], check=True)
+    return paths
+
+
+class Sitl:
+    """The world and the sketch in it. set() names a fault or setting (world.cpp, sitl_set):
+    imu_present, imu_quantize, imu_anchor_us, imu_nack_from_us / _until_us, imu_stall_from_us /
+    _until_us, imu_reset_at_us, stretch_at_us with stretch_us, hang_at_us, motor_latency_us,
+    motor_reset, largest_block; times are world microseconds, -1 is never."""
+
+    def __init__(self, budget=None, build_dir=None):
+        import deploy
+        self.paths = build(build_dir)
+        _ACTIVE[:] = [self]                 # the world is one per process: the newest owns it
+        self.world = ctypes.CDLL(self.paths["world"], mode=ctypes.RTLD_GLOBAL)
+        w = self.world
+        for name, restype in [("sitl_now", ctypes.c_uint64), ("sitl_first_loop", ctypes.c_uint64),
+                              ("sitl_loops", ctypes.c_uint64), ("sitl_text", ctypes.c_char_p),
+                              ("sitl_cost_name", ctypes.c_char_p),
+                              ("sitl_infer_model", ctypes.c_void_p),
+                              ("sitl_infer_input", ctypes.POINTER(ctypes.c_int8)),
+                              ("sitl_module_timeout_s", ctypes.c_float)]:
+            getattr(w, name).restype = restype
+        w.sitl_run_until.argtypes = [ctypes.c_uint64]
+        w.sitl_set.argtypes = [ctypes.c_char_p, ctypes.c_double]
+        w.sitl_radio_deliver.argtypes = [ctypes.c_char_p, ctypes.c_int, ctypes.c_uint64]
+        w.sitl_set_world.argtypes = [ctypes.POINTER(ctypes.c_float)] * 2 + [ctypes.c_float] * 3
+        w.sitl_infer_output.argtypes = [ctypes.c_int8]
+        w.sitl_power_on()
+        budget = dict(robot.FIRMWARE_BUDGET_US if budget is None else budget)
+        names = []
+        while (name := w.sitl_cost_name(len(names))) is not None:
+            names.append(name.decode())
+        if set(names) != set(budget):
+            raise ValueError(f"the budget has {sorted(budget)}; world.h costs {sorted(names)}")
+        for k, name in enumerate(names):
+            w.sitl_set_cost(k, int(budget[name]))
+        self.models, self.int8 = {}, deploy.Int8Policy
+        self.boots, self.panics, self.text = 0, [], ""
+
+    def set(self, name, value):
+        if not self.world.sitl_set(name.encode(), float(value)):
+            raise ValueError(f"unknown SITL setting {name!r} (see Sitl's docstring)")
+
+    def boot(self):
+        """Loads a fresh copy of the sketch and starts it: setup() runs at the next run_until."""
+        copy = os.path.join(os.path.dirname(self.paths["sketch"]), f"boot-{os.getpid()}-"
+                            f"{id(self)}-{self.boots}.so")
+        shutil.copy(self.paths["sketch"], copy)
+        self.sketch = ctypes.CDLL(copy)
+        os.remove(copy)                     # loaded: the file is no longer needed
+        self.flash_model = ctypes.addressof(ctypes.c_ubyte.in_dll(self.sketch, "g_rock_model"))
+        self.model_len = ctypes.c_uint.in_dll(self.sketch, "g_rock_model_len").value
+        self.world.sitl_boot(self.sketch.sitl_setup, self.sketch.sitl_loop)
+        self.boots += 1
+
+    def now_us(self) -> int:
+        return self.world.sitl_now()
+
+    def run_until(self, t_us) -> str:
+        """Runs the sketch to world time t_us, serving its inferences; a panic reboots it (as the
+        chip's panic handler does). Returns "setup" once when setup() has just returned (the host
+        may line up its physics), else ""."""
+        while True:
+            status = self.world.sitl_run_until(int(t_us))
+            if status == 1:
+                self._infer()
+            elif status == 2:
+                self.panics.append((self.now_us(), self.world.sitl_text(b"panic").decode()))
+                self.text += self.serial()
+                self.boot()
+            elif status == 3:
+                return "setup"
+            else:
+                return ""
+
+    def _infer(self):
+        address = self.world.sitl_infer_model()
+        model_bytes = ctypes.string_at(address, self.model_len)
+        if model_bytes not in self.models:
+            self.models[model_bytes] = self.int8(model_bytes)
+        interpreter = self.models[model_bytes].interpreter
+        q = np.ctypeslib.as_array(self.world.sitl_infer_input(), (rock.OBS_SIZE,)).copy()
+        interpreter.set_input(q[None], 0)
+        interpreter.invoke()
+        self.world.sitl_infer_output(int(interpreter.get_output(0)[0, 0]))
+
+    def serial(self) -> str:
+        """The sketch's serial output since last asked (and before any reboot)."""
+        text = self.text + self.world.sitl_text(b"serial").decode()
+        self.text = ""
+        return text
+
+    def set_world(self, state, battery_v):
+        """The sensors' truth: a rock.State (PyBullet's quaternion, world angular velocity)."""
+        x, y, z, w = state.quat
+        gyro_body = rock.rotation_matrix(state.quat).T @ np.asarray(state.angular)
+        quat = (ctypes.c_float * 4)(w, x, y, z)
+        self.world.sitl_set_world(quat, (ctypes.c_float * 3)(*gyro_body), state.motor_angle,
+                                  state.motor_velocity, battery_v)
+
+    def motor(self):
+        """The module's output now: volts while it drives, None while it coasts."""
+        volts = ctypes.c_float()
+        return volts.value if self.world.sitl_motor(ctypes.byref(volts)) else None
+
+    def deliver(self, packet: bytes, at_us):
+        self.world.sitl_radio_deliver(packet, len(packet), int(at_us))
+
+    def telemetry(self) -> list:
+        """The robot's telemetry packets since last asked: (time_us, rock_core RockTelemetry
+        fields as a dict)."""
+        out, buffer, at = [], ctypes.create_string_buffer(64), ctypes.c_uint64()
+        while (n := self.world.sitl_radio_take(buffer, 64, ctypes.byref(at))) > 0:
+            out.append((at.value, parse_telemetry(buffer.raw[:n])))
+        return out
+
+    def stat(self, name):
+        return {"module_timeouts": self.world.sitl_module_timeouts,
+                "module_timeout_s": self.world.sitl_module_timeout_s,
+                "loops": self.world.sitl_loops, "boots": self.world.sitl_boots}[name]()
+
+
+def crc8(data) -> int:
+    """CRC-8/SMBUS (poly 0x07), rock_core.h's rock_crc8."""
+    crc = 0
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x07) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc
+
+
+def pack_command(mode, direction, nonce, sequence) -> bytes:
+    """The station's version 2 command packet (rock_core.h, rock_pack_command): 17 bytes."""
+    dx, dy = (int(round(float(np.clip(v, -1, 1)) * 32767)) for v in direction)
+    body = (b"RK\x02" + bytes([mode]) + dx.to_bytes(2, "little", signed=True)
+            + dy.to_bytes(2, "little", signed=True) + (nonce % 2**32).to_bytes(4, "little")
+            + (sequence % 2**32).to_bytes(4, "little"))
+    return body + bytes([crc8(body)])
+
+
+def parse_telemetry(data: bytes) -> dict:
+    """rock_core.h's RockTelemetry (29 bytes, packed, little-endian)."""
+    if len(data) != 29 or data[:2] != b"TK":
+        raise ValueError(f"telemetry of {len(data)} bytes starting {data[:2]!r}: expected 29, TK")
+    f = np.frombuffer(data[9:21], "<f4")
+    u = np.frombuffer(data[21:29], "<u2")
+    return {"mode": data[3], "flags": data[4], "nonce": int.from_bytes(data[5:9], "little"),
+            "battery_v": float(f[0]), "action": float(f[1]), "motor_velocity": float(f[2]),
+            "sense_us": int(u[0]), "loop_us": int(u[1]), "inference_us": int(u[2]),
+            "overruns": int(u[3])}
+
+
+class Station:
+    """The handheld station as station.ino behaves: a command every period_ms with the nonce last
+    heard in telemetry and a sequence counting up; the radio loses a packet with probability
+    loss, delays each by delay_us, and replays an old one with probability replay."""
+
+    def __init__(self, period_ms=20, loss=0.0, delay_us=1000, replay=0.0, seed=0):
+        self.period_us, self.loss, self.delay_us, self.replay = period_ms * 1000, loss, delay_us, \
+            replay
+        self.rng = np.random.default_rng(seed)
+        self.nonce, self.sequence, self.next_us, self.sent = 0, 0, 0, []
+        self.mode, self.direction, self.silent = STOP, (1.0, 0.0), False
+
+    def tick(self, sitl: Sitl, now_us):
+        for at, fields in sitl.telemetry():
+            self.nonce, self.last_telemetry = fields["nonce"], (at, fields)
+        while self.next_us <= now_us:
+            if not self.silent:
+                self.sequence += 1
+                packet = pack_command(self.mode, self.direction, self.nonce, self.sequence)
+                self.sent.append(packet)
+                if self.rng.random() >= self.loss:
+                    sitl.deliver(packet, self.next_us + self.delay_us)
+                if len(self.sent) > 10 and self.rng.random() < self.replay:
+                    old = self.sent[int(self.rng.integers(0, len(self.sent) - 5))]
+                    sitl.deliver(old, self.next_us + self.delay_us)
+            self.next_us += self.period_us
+
+
+def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, battery_v=None,
+               hold=True, on_step=None) -> dict:
+    """Boots the sketch and runs it against env (reset already) for seconds of world time after
+    setup. operator(position_xy, t_s) -> (mode, direction) or None is the person at the station;
+    battery_v(t_s) the pack's voltage (default 22.2 V). With hold the robot is held still (no
+    physics) until the module first drives, then released at the start of that control step.
+    on_step(t_s) -> True stops early. Returns the positions, motor outputs and times per physics
+    step after release, and the physics step length."""
+    battery_v = battery_v or (lambda t_s: 22.2)
+    dt_us = int(round(env.params.physics_dt_s * 1e6))
+    period_us = int(round(env.params.control_period_s * 1e6))
+    sitl.boot()
+    state = env.state()
+    sitl.set_world(state, battery_v(0.0))
+    t = 0
+    while sitl.run_until(t + 1000) != "setup":
+        t = sitl.now_us()
+        station.tick(sitl, t)
+    start = sitl.now_us()
+    sitl.set("imu_anchor_us", start)        # reports on the steps' grid, as the simulator sees
+    held, released, log = [], not hold, {"t_s": [], "position": [], "volts": [], "dt_s": dt_us / 1e6}
+    k = 0
+    while k * dt_us < seconds * 1e6:
+        t_k = start + k * dt_us
+        t_s = (t_k - start) * 1e-6
+        if operator is not None:
+            command = operator(np.asarray(state.position[:2]), t_s)
+            if command is not None:
+                station.mode, station.direction = command
+        station.tick(sitl, t_k)
+        sitl.set_world(state, battery_v(t_s))
+        sitl.run_until(t_k + dt_us // 2)
+        volts = sitl.motor()
+        k += 1
+        if not released:
+            held.append((t_k, volts))
+            if volts is None:
+                continue
+            step_start = start + ((t_k - start) // period_us) * period_us
+            replay = [(t, v) for t, v in held if t >= step_start]   # the step that first drove
+            released = True
+        else:
+            replay = [(t_k, volts)]
+        for t, v in replay:
+            torque = (lambda w: 0.0) if v is None else \
+                (lambda w, v=v: rock.volts_torque(env.params, v, w))
+            env._drive(torque, 1)
+            state = env.state()
+            log["t_s"].append((t + dt_us - start) * 1e-6)
+            log["position"].append(np.array(state.position))
+            log["volts"].append(np.nan if v is None else v)
+        if on_step is not None and on_step((t_k - start) * 1e-6, state):
+            break
+    log = {key: np.array(value) if isinstance(value, list) else value for key, value in log.items()}
+    log["serial"] = sitl.serial()
+    return log
