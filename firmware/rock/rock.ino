@@ -12,6 +12,8 @@
 #include <esp_heap_caps.h>
 #include <esp_now.h>
 #include <esp_random.h>
+#include <esp_system.h>
+#include <esp_task_wdt.h>
 
 #include <Adafruit_BNO08x.h>
 #include <iq_module_communication.hpp>
@@ -33,6 +35,12 @@ static const int PIN_IMU_SCL = D5;
 static const uint32_t I2C_HZ = 400000;
 static const uint16_t I2C_TIMEOUT_MS = 5;       // a hung bus costs a step, not Wire's 50 ms
 static const int IMU_MAX_READS = 8;             // 3 reports are due per step; more means a fault
+// The task watchdog restarts the ESP32 when loop() has not come round for this long; the motor
+// module's own timeout (ROCK_MOTOR_TIMEOUT_S) has coasted the motor by then.
+static const uint32_t LOOP_WATCHDOG_MS = 200;
+// The robot drives only while the module's timeout was read back as set within this time (it is
+// sent and read back every second).
+static const uint32_t MOTOR_GUARD_MAX_AGE_MS = 2500;
 
 static const uint8_t espnow_pmk[ROCK_KEY_BYTES] = ROCK_ESPNOW_PMK;
 static const uint8_t espnow_lmk[ROCK_KEY_BYTES] = ROCK_ESPNOW_LMK;
@@ -70,6 +78,26 @@ static bool history_empty = true;
 static float last_action = 0.0f;
 static uint8_t last_mode = ROCK_MODE_STOP;
 
+// The IMU's state. The library decodes every report into the last sh2_SensorValue_t given to
+// getSensorEvent, also during enableReport; so that is this one, for the whole run, given before
+// the first enable (until then the library's pointer is NULL).
+static sh2_SensorValue_t imu_value;
+static bool imu_found = false;                  // begin_I2C succeeded: the transport is open
+static bool imu_reports_on = false;             // the report is on since the sensor's last reset
+
+// The motor module's state: its timeout read back, replies that came after the wait.
+static bool motor_guard_seen = false;
+static uint32_t motor_guard_ms = 0;
+static uint32_t late_motor_replies = 0;
+
+// Says why the robot does not drive, once every two seconds at most per reason.
+static void say_now_and_then(uint32_t* last_ms, const char* text) {
+  const uint32_t now_ms = millis();
+  if (*last_ms != 0 && now_ms - *last_ms < 2000) return;
+  *last_ms = now_ms == 0 ? 1 : now_ms;
+  Serial.println(text);
+}
+
 // The motor module.
 
 static void motor_send() {
@@ -90,10 +118,30 @@ static void motor_volts(float volts) {
 }
 
 // The module coasts by itself when it hears nothing for ROCK_MOTOR_TIMEOUT_S: the guard for a hung
-// or crashed ESP32. The setting is not saved in the module, so it is sent again every second.
-static void motor_set_timeout() {
+// or crashed ESP32. It is set and read back every second (motor_guard_check), and saved once at
+// boot (save: kept through a module reset; not every second, which would wear its flash).
+static void motor_set_timeout(bool save) {
   motor.timeout_.set(motor_com, ROCK_MOTOR_TIMEOUT_S);
+  if (save) motor.timeout_.save(motor_com);
+  motor.timeout_.get(motor_com);
   motor_send();
+}
+
+// A read-back of the timeout confirms the guard; a wrong value is reported (it is sent again).
+static void motor_guard_check(uint32_t now_ms) {
+  if (!motor.timeout_.IsFresh()) return;
+  const float timeout_s = motor.timeout_.get_reply();
+  if (fabsf(timeout_s - ROCK_MOTOR_TIMEOUT_S) < 1e-3f) {
+    motor_guard_seen = true;
+    motor_guard_ms = now_ms;
+  } else {
+    Serial.printf("rock: the motor module's timeout reads %.3f s, not %.3f\n", timeout_s,
+                  ROCK_MOTOR_TIMEOUT_S);
+  }
+}
+
+static bool motor_guard_ok(uint32_t now_ms) {
+  return motor_guard_seen && now_ms - motor_guard_ms < MOTOR_GUARD_MAX_AGE_MS;
 }
 
 // Velocity first: it is what the velocity loop needs, and it is answered first.
@@ -119,6 +167,17 @@ static void motor_poll() {
       motor_com.DropPacket();
     }
   }
+}
+
+// A velocity or angle reply already here at the step start came after the last step's wait: it
+// answers that step's request, 12 ms old. It is counted and dropped, so that motor_collect takes
+// only this step's replies. (No reply names its request: one later than a whole period would pass.)
+static void motor_drop_late_replies() {
+  const bool late = motor.obs_angular_velocity_.IsFresh() ||
+                    motor.obs_angular_displacement_.IsFresh();
+  motor.obs_angular_velocity_.get_reply();
+  motor.obs_angular_displacement_.get_reply();
+  if (late) late_motor_replies++;
 }
 
 // Velocity and angle asked at start_us, waited for until ROCK_MOTOR_REPLY_WAIT_US after it at most.
@@ -149,11 +208,30 @@ static bool motor_collect(uint32_t start_us) {
 // centimetres from the motor, whose magnets turn with the rotor and whose coils carry amps, so a
 // magnetometer-fused heading would swing with the pendulum. The price is a slowly drifting yaw; the
 // operator steers by eye, so the joystick's "up" turns slowly with it (README, Hardware).
-static void enable_imu_reports() { imu.enableReport(SH2_GYRO_INTEGRATED_RV, ROCK_IMU_PERIOD_US); }
+// True when the report is on. The library's transport retries a NACKed write for as long as the
+// sensor NACKs (shtp_send), which would block the loop: the address is probed first, and a NACK
+// waits for the next step.
+static bool enable_imu_reports() {
+  Wire.beginTransmission(BNO08x_I2CADDR_DEFAULT);
+  if (Wire.endTransmission() != 0) return false;
+  return imu.enableReport(SH2_GYRO_INTEGRATED_RV, ROCK_IMU_PERIOD_US);
+}
 
 static void read_imu(uint32_t now_ms) {
-  if (imu.wasReset()) enable_imu_reports();      // the BNO085 forgets its reports when it resets
-  sh2_SensorValue_t value;
+  static uint32_t said_missing_ms = 0, said_refused_ms = 0;
+  if (!imu_found) {                              // no transport: a library call would crash
+    say_now_and_then(&said_missing_ms, "rock: no BNO085 at boot: the IMU stays stale and the "
+                                       "robot coasts (check its wiring, then reset)");
+    return;
+  }
+  if (imu.wasReset()) imu_reports_on = false;    // the BNO085 forgets its reports when it resets
+  if (!imu_reports_on) imu_reports_on = enable_imu_reports();
+  if (!imu_reports_on) {
+    say_now_and_then(&said_refused_ms, "rock: the BNO085 refuses the report (NACK or no "
+                                       "answer): the robot coasts, retrying every step");
+    return;
+  }
+  sh2_SensorValue_t& value = imu_value;
   for (int k = 0; k < IMU_MAX_READS; ++k) {
     // getSensorEvent says "new" for any value whose id is the GIRV's (over I2C that report has no
     // timestamp, so the library tests the id): clear the id first, or the loop never ends.
@@ -289,24 +367,43 @@ static bool run_policy(float* action, uint32_t* inference_us) {
 
 // Setup and the control step.
 
+// The loop task's watchdog (ESP-IDF 5.x): a loop() that hangs restarts the ESP32, whose setup()
+// commands coast first. The configuration replaces the core's; the idle tasks are not watched.
+static void start_loop_watchdog() {
+  const esp_task_wdt_config_t config = {LOOP_WATCHDOG_MS, 0, true};
+  if (esp_task_wdt_reconfigure(&config) != ESP_OK) esp_task_wdt_init(&config);
+  esp_task_wdt_add(nullptr);
+}
+
 void setup() {
   // The motor first: a reset ESP32 may leave the module driving the last voltage, and imu.begin_I2C
   // below blocks for about half a second.
   Serial1.begin(115200, SERIAL_8N1, PIN_IQ_RX, PIN_IQ_TX);
   motor_coast();
-  motor_set_timeout();
+  motor_set_timeout(true);
   Serial.begin(115200);
+  const esp_reset_reason_t reason = esp_reset_reason();
+  if (reason == ESP_RST_TASK_WDT || reason == ESP_RST_PANIC)
+    Serial.printf("rock: restarted by the %s\n",
+                  reason == ESP_RST_TASK_WDT ? "task watchdog (loop() hung)" : "panic handler");
   rock_battery_init(&battery);
   refusal = check_pairing();
   if (refusal != nullptr) {                      // loop() keeps coasting and says why
     WiFi.mode(WIFI_STA);                         // for the MAC only: no radio is started
+    start_loop_watchdog();
     return;
   }
 
   Wire.begin(PIN_IMU_SDA, PIN_IMU_SCL, I2C_HZ);  // begin_I2C's own Wire.begin() keeps this clock
   Wire.setTimeOut(I2C_TIMEOUT_MS);
-  if (imu.begin_I2C()) enable_imu_reports();
-  else Serial.println("rock: BNO085 not found: the IMU stays stale and the robot does not drive");
+  imu_found = imu.begin_I2C();
+  if (imu_found) {
+    imu.getSensorEvent(&imu_value);              // the library's decode target, before any enable
+    imu.wasReset();                              // begin_I2C's own reset: the enable follows
+    imu_reports_on = enable_imu_reports();
+  } else {
+    Serial.println("rock: BNO085 not found: the IMU stays stale and the robot does not drive");
+  }
 
   // The nonce is drawn once the radio is on (esp_random is then a true random number), before any
   // packet can arrive.
@@ -316,15 +413,18 @@ void setup() {
     Serial.println("rock: ESP-NOW start failed: the link stays lost");
   setup_policy();
 
-  motor.timeout_.get(motor_com);                 // read back the module's timeout (once, may block)
+  motor.timeout_.get(motor_com);                 // read back the module's timeout
   motor_send();
   const uint32_t asked_ms = millis();
   while (!motor.timeout_.IsFresh() && millis() - asked_ms < 50) motor_poll();
-  if (motor.timeout_.IsFresh())
-    Serial.printf("rock: motor module timeout %.3f s\n", motor.timeout_.get_reply());
+  motor_guard_check(millis());
+  if (motor_guard_ok(millis()))
+    Serial.printf("rock: motor module timeout %.3f s, read back\n", ROCK_MOTOR_TIMEOUT_S);
   else
-    Serial.println("rock: the motor module did not answer: the robot drives only once it does");
+    Serial.println("rock: the motor module's timeout is not confirmed: the robot drives only "
+                   "once it is read back");
   Serial.printf("rock: robot MAC %s\n", WiFi.macAddress().c_str());
+  start_loop_watchdog();
 }
 
 // Coasts, and says why every two seconds, with the MAC that pairing needs.
@@ -339,10 +439,11 @@ static void refuse() {
 }
 
 void loop() {
+  esp_task_wdt_reset();
   if (refusal != nullptr) { refuse(); return; }
   static uint8_t telemetry_tick = 0;
   static uint32_t longest_sense_us = 0, longest_loop_us = 0, longest_inference_us = 0;
-  static uint32_t steps_since_timeout_sent = 0;
+  static uint32_t steps_since_timeout_sent = 0, late_replies_said = 0, said_guard_ms = 0;
   while (!rock_schedule_due(&schedule, micros())) {}
   const uint32_t start_us = micros();
   rock_schedule_step(&schedule, start_us);
@@ -350,6 +451,8 @@ void loop() {
 
   // Sense: ask the module, read the IMU while it answers, then collect its replies.
   motor_poll();                                  // last step's battery reply, which comes late
+  motor_drop_late_replies();
+  motor_guard_check(now_ms);
   const bool battery_in = power.volts_.IsFresh();
   rock_battery_update(&battery, battery_in, battery_in ? power.volts_.get_reply() : 0.0f, now_ms);
   motor_request_observations();
@@ -358,8 +461,17 @@ void loop() {
   const uint32_t sense_us = micros() - start_us;
   if (++steps_since_timeout_sent >= 1000 / ROCK_CONTROL_PERIOD_MS) {
     steps_since_timeout_sent = 0;
-    motor_set_timeout();
+    motor_set_timeout(false);
+    if (late_motor_replies != late_replies_said) {
+      late_replies_said = late_motor_replies;
+      Serial.printf("rock: %u motor replies came after the %d us wait (dropped)\n",
+                    (unsigned)late_motor_replies, ROCK_MOTOR_REPLY_WAIT_US);
+    }
   }
+  const bool guard_ok = motor_guard_ok(now_ms);
+  if (!guard_ok)
+    say_now_and_then(&said_guard_ms, "rock: the motor module's timeout is not read back: "
+                                     "the robot coasts");
 
   // The station's command; a lost link gets a new nonce, so nothing from before the loss counts.
   const uint32_t random_nonce = esp_random();
@@ -374,7 +486,7 @@ void loop() {
 
   const RockInputs inputs = {current.mode, link_alive,
                              rock_is_fresh(&imu_fresh, now_ms, ROCK_IMU_STALE_MS),
-                             rock_is_fresh(&motor_fresh, now_ms, ROCK_MOTOR_STALE_MS),
+                             guard_ok && rock_is_fresh(&motor_fresh, now_ms, ROCK_MOTOR_STALE_MS),
                              policy_ready};
   const RockDecision decision =
       rock_decide(&inputs, &battery, &jump_state, motor_angle, motor_velocity, now_ms);
