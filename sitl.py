@@ -238,14 +238,16 @@ def parse_telemetry(data: bytes) -> dict:
 class Station:
     """The handheld station as station.ino behaves: a command every period_ms with the nonce last
     heard in telemetry and a sequence counting up; the radio loses a packet with probability
-    loss, delays each by delay_us, and replays an old one with probability replay."""
+    loss, delays each by delay_us, and replays an old one with probability replay. silent stops
+    it sending; fixed_mode, when set, is sent whatever the operator asks."""
 
     def __init__(self, period_ms=20, loss=0.0, delay_us=1000, replay=0.0, seed=0):
         self.period_us, self.loss, self.delay_us, self.replay = period_ms * 1000, loss, delay_us, \
             replay
         self.rng = np.random.default_rng(seed)
         self.nonce, self.sequence, self.next_us, self.sent = 0, 0, 0, []
-        self.mode, self.direction, self.silent = STOP, (1.0, 0.0), False
+        self.mode, self.direction, self.silent, self.fixed_mode = STOP, (1.0, 0.0), False, None
+        self.last_delivery_us = None
 
     def tick(self, sitl: Sitl, now_us):
         for at, fields in sitl.telemetry():
@@ -253,10 +255,12 @@ class Station:
         while self.next_us <= now_us:
             if not self.silent:
                 self.sequence += 1
-                packet = pack_command(self.mode, self.direction, self.nonce, self.sequence)
+                mode = self.mode if self.fixed_mode is None else self.fixed_mode
+                packet = pack_command(mode, self.direction, self.nonce, self.sequence)
                 self.sent.append(packet)
                 if self.rng.random() >= self.loss:
-                    sitl.deliver(packet, self.next_us + self.delay_us)
+                    self.last_delivery_us = self.next_us + self.delay_us
+                    sitl.deliver(packet, self.last_delivery_us)
                 if len(self.sent) > 10 and self.rng.random() < self.replay:
                     old = self.sent[int(self.rng.integers(0, len(self.sent) - 5))]
                     sitl.deliver(old, self.next_us + self.delay_us)
@@ -264,30 +268,34 @@ class Station:
 
 
 def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, battery_v=None,
-               hold=True, on_step=None) -> dict:
+               hold=True, events=(), until=None) -> dict:
     """Boots the sketch and runs it against env (reset already) for seconds of world time after
-    setup. operator(position_xy, t_s) -> (mode, direction) or None is the person at the station;
-    battery_v(t_s) the pack's voltage (default 22.2 V). With hold the robot is held still (no
-    physics) until the module first drives, then released at the start of that control step.
-    on_step(t_s) -> True stops early. Returns the positions, motor outputs and times per physics
-    step after release, and the physics step length."""
+    setup() returned. operator(position_xy, t_s) -> (mode, direction), or None to keep them, is
+    the person at the station; battery_v(t_s) the pack's voltage (default 22.2 V); events a list
+    of (t_s, function(sitl, station)) applied once at t_s. With hold the robot is held still (no
+    physics) until the module first drives, and then released at the start of that control step.
+    until(t_s, state) -> True ends the run early. t_s counts from setup()'s return. Returns per
+    physics step: check_t_s and volts (the module's output, NaN coasting), and after the release
+    t_s and position; the serial text and start_us (world time of t_s = 0)."""
     battery_v = battery_v or (lambda t_s: 22.2)
     dt_us = int(round(env.params.physics_dt_s * 1e6))
     period_us = int(round(env.params.control_period_s * 1e6))
     sitl.boot()
     state = env.state()
     sitl.set_world(state, battery_v(0.0))
-    t = 0
-    while sitl.run_until(t + 1000) != "setup":
-        t = sitl.now_us()
-        station.tick(sitl, t)
+    while sitl.run_until(sitl.now_us() + 1000) != "setup":
+        station.tick(sitl, sitl.now_us())
     start = sitl.now_us()
     sitl.set("imu_anchor_us", start)        # reports on the steps' grid, as the simulator sees
-    held, released, log = [], not hold, {"t_s": [], "position": [], "volts": [], "dt_s": dt_us / 1e6}
+    pending = sorted(events, key=lambda e: e[0])
+    held, released = [], not hold
+    log = {"check_t_s": [], "volts": [], "t_s": [], "position": []}
     k = 0
     while k * dt_us < seconds * 1e6:
         t_k = start + k * dt_us
-        t_s = (t_k - start) * 1e-6
+        t_s = k * dt_us * 1e-6
+        while pending and pending[0][0] <= t_s:
+            pending.pop(0)[1](sitl, station)
         if operator is not None:
             command = operator(np.asarray(state.position[:2]), t_s)
             if command is not None:
@@ -296,6 +304,8 @@ def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, batter
         sitl.set_world(state, battery_v(t_s))
         sitl.run_until(t_k + dt_us // 2)
         volts = sitl.motor()
+        log["check_t_s"].append(t_s)
+        log["volts"].append(np.nan if volts is None else volts)
         k += 1
         if not released:
             held.append((t_k, volts))
@@ -311,11 +321,10 @@ def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, batter
                 (lambda w, v=v: rock.volts_torque(env.params, v, w))
             env._drive(torque, 1)
             state = env.state()
-            log["t_s"].append((t + dt_us - start) * 1e-6)
+            log["t_s"].append((t - start) * 1e-6)
             log["position"].append(np.array(state.position))
-            log["volts"].append(np.nan if v is None else v)
-        if on_step is not None and on_step((t_k - start) * 1e-6, state):
+        if until is not None and until(t_s, state):
             break
-    log = {key: np.array(value) if isinstance(value, list) else value for key, value in log.items()}
-    log["serial"] = sitl.serial()
+    log = {key: np.array(value) for key, value in log.items()}
+    log["serial"], log["start_us"] = sitl.serial(), start
     return log

@@ -251,7 +251,10 @@ bool world_imu_pop(float quat[4], float gyro[3]) {
 bool world_imu_take_reset() { const bool r = imu_reset_flag; imu_reset_flag = false; return r; }
 void world_imu_read_hook() {
   if (now_us >= stretch_at_us) { stretch_at_us = ~0ull; advance(stretch_us); }
-  if (now_us >= hang_at_us) for (;;) advance(100);             // a driver that never returns
+  if (now_us >= hang_at_us) {                                   // a driver that never returns
+    hang_at_us = ~0ull;
+    for (;;) advance(100);
+  }
 }
 
 void world_radio_register(world_recv_cb cb) { radio_cb = cb; }

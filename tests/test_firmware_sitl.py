@@ -1,0 +1,179 @@
+"""rock.ino itself, compiled on the host (sitl.py, firmware/sitl/), steering the simulated robot:
+the simulator's firmware_loop against the sketch on one trajectory, and faults played through the
+sketch's real glue. Times are from the end of setup() (t = 0); the robot steps every 12 ms."""
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+import robot
+import rock
+import sitl
+
+pytestmark = pytest.mark.skipif(shutil.which("g++") is None, reason="g++ is not installed")
+PERIOD_S = 0.012
+
+
+def reset(env, seed=0):
+    # Leaned 0-30 degrees: a shell exactly on its side has w_z = 0, where eq. (2)'s branch (+pi
+    # when w_z < 0) is decided by float rounding, differently in float32 and float64.
+    return env.reset(seed=seed, options={"position": (0.0, 0.0), "yaw": 0.0,
+                                         "command": (1.0, 0.0)})
+
+
+def drive(seconds, events=(), setup=None, battery_v=None, hold=True, station=None):
+    """The sketch in projection mode towards +x for seconds; setup(sitl) before boot."""
+    s = sitl.Sitl()
+    if setup:
+        setup(s)
+    env = rock.RockEnv(coast_steps=0, max_lean_deg=30.0)
+    reset(env)
+    station = station or sitl.Station()
+    try:
+        log = sitl.cosimulate(env, s, station, seconds, battery_v=battery_v, hold=hold,
+                              operator=lambda p, t: (sitl.PROJECTION, (1.0, 0.0)), events=events)
+    finally:
+        env.close()
+    driving = ~np.isnan(log["volts"])
+    return s, log, driving, station
+
+
+def first(times, mask, after=0.0):
+    hits = times[mask & (times >= after)]
+    return float(hits[0]) if len(hits) else math.inf
+
+
+def test_sitl_and_the_simulators_firmware_loop_apply_the_voltage_alike():
+    # The simulator's firmware_loop (voltage law once a step, from the speed read at the step's
+    # start, applied action_delay_s later) against the sketch: same pose, same projection
+    # controller, IMU reports unquantised and on the steps' grid. The delay comes from the one
+    # budget: projection mode's 3.53 ms lands on the same 3 ms physics step as its default.
+    assert round(robot.firmware_delay_s() / 0.003) == round(rock.RockParams().action_delay_s /
+                                                             0.003) == 1
+    s, log, _, _ = drive(0.75, setup=lambda s: s.set("imu_quantize", 0))
+    env = rock.RockEnv(coast_steps=0, max_lean_deg=30.0,
+                       params=rock.RockParams(firmware_loop=True))
+    obs, _ = reset(env)
+    controller, positions = rock.ProjectionController(), []
+    for _ in range(50):
+        obs, *_, info = env.step(controller(obs))
+        positions.append(info["position"])
+    env.close()
+    sitl_positions = log["position"][3::4][:50]              # every 4th physics step: a step's end
+    gap = np.linalg.norm(np.array(positions) - sitl_positions, axis=1)
+    moved = np.linalg.norm(np.array(positions[-1]) - positions[0])
+    assert moved > 0.05 and gap.max() < 1e-5, (moved, gap.max())   # float32 against float64
+
+
+def test_imu_absent_at_boot_coasts_and_says_why():
+    s, log, driving, _ = drive(1.0, setup=lambda s: s.set("imu_present", 0))
+    assert s.panics == [] and s.boots == 1 and not driving.any()
+    assert "no BNO085 at boot" in log["serial"]
+
+
+def test_imu_stalling_mid_run_coasts_within_the_freshness_limit():
+    # Reports stop at 1.0 s. The last was read by the step at most 12 ms later; 24 ms after it the
+    # IMU is stale, the next step (<= 12 ms) coasts, and its command takes 0.96 ms on the UART.
+    stall_s = 1.0
+    s, log, driving, _ = drive(1.5, events=[(stall_s, lambda s, _: s.set(
+        "imu_stall_from_us", s.now_us()))])
+    t = log["check_t_s"]
+    assert driving[(t > 0.5) & (t < stall_s)].all()
+    stop = first(t, ~driving, stall_s)
+    assert stop <= stall_s + 0.012 + 0.024 + 0.012 + 0.003
+    assert not driving[t >= stop].any() and s.panics == []
+
+
+def test_a_nacked_report_enable_is_retried_without_hanging_the_loop():
+    # The BNO085 resets itself at 1.0 s and NACKs its address for 200 ms. The library's transport
+    # would retry the enable's write for all that time; the sketch probes first and coasts.
+    marks = {}
+
+    def reset_and_nack(s, _):
+        marks["loops"] = s.stat("loops")
+        s.set("imu_reset_at_us", s.now_us())
+        s.set("imu_nack_from_us", s.now_us())
+        s.set("imu_nack_until_us", s.now_us() + 200_000)
+    s, log, driving, _ = drive(1.6, events=[(1.0, reset_and_nack), (1.1, lambda s, _: marks.update(
+        middle=s.stat("loops")))])
+    t = log["check_t_s"]
+    assert s.panics == [] and s.boots == 1
+    assert marks["middle"] - marks["loops"] >= 7                    # 100 ms: 8 steps went round
+    assert not driving[(t > 1.05) & (t < 1.2)].any()
+    assert driving[(t > 1.3) & (t < 1.6)].all()                     # reports flow again
+    assert "refuses the report" in log["serial"]
+
+
+def test_a_motor_reply_later_than_the_wait_is_not_used():
+    # From 1.0 s the module answers 5 ms late: every velocity and angle reply misses the 4 ms wait
+    # and reaches the next step's start, 12 ms old. Dropped and counted, the motor goes stale (36
+    # ms) and coasts; before the fix each step took the previous step's reply as fresh.
+    s, log, driving, _ = drive(3.0, events=[(1.0, lambda s, _: s.set("motor_latency_us", 5000))])
+    t = log["check_t_s"]
+    assert driving[(t > 0.5) & (t < 1.0)].all()
+    assert first(t, ~driving, 1.0) <= 1.0 + 0.036 + 0.012 + 0.012 + 0.003
+    assert not driving[t > 1.1].any()
+    assert "motor replies came after the 4000 us wait (dropped)" in log["serial"]
+
+
+def test_link_lost_coasts_within_300_ms():
+    s, log, driving, station = drive(2.0, events=[(1.0, lambda s, st: setattr(st, "silent",
+                                                                                True))])
+    t = log["check_t_s"]
+    last_packet_s = (station.last_delivery_us - log["start_us"]) * 1e-6
+    stop = first(t, ~driving, 1.0)
+    assert driving[(t > 0.5) & (t < 1.0)].all() and not driving[t >= stop].any()
+    assert 0.252 <= stop - last_packet_s <= 0.300
+
+
+def test_replayed_packets_are_ignored():
+    # From 1.0 s the station sends stop; the radio replays old projection packets (half of the
+    # periods). The robot stays stopped.
+    def stop_and_replay(s, st):
+        st.replay, st.fixed_mode = 0.5, sitl.STOP
+    station = sitl.Station(seed=3)
+    s, log, driving, _ = drive(2.0, events=[(1.0, stop_and_replay)], station=station)
+    t = log["check_t_s"]
+    assert driving[(t > 0.5) & (t < 1.0)].all()
+    assert not driving[t > 1.05].any()
+
+
+def test_battery_sag_for_one_reading_rides_through_a_sustained_one_stops():
+    # One reading of 12 V at 1.0 s moves the average by 0.12 V: no stop. 19 V from 2.0 s: the
+    # average (1 s) falls from 22.2 V below 20 V after about 1.1 s (README, Safety).
+    def battery_v(t_s):
+        return 12.0 if 1.0 <= t_s < 1.012 else 19.0 if t_s >= 2.0 else 22.2
+    s, log, driving, _ = drive(4.0, battery_v=battery_v)
+    t = log["check_t_s"]
+    assert driving[(t > 0.5) & (t < 2.0)].all()
+    stop = first(t, ~driving, 2.0)
+    assert 2.0 + 0.9 < stop < 2.0 + 1.5 and not driving[t > stop].any()
+
+
+def test_an_overrunning_iteration_is_resynchronised_and_counted():
+    # One I2C transfer at 1.0 s takes 20 ms more (the BNO stretching the clock): that step
+    # overruns; the next starts late, is counted, and the schedule restarts from it.
+    def stretch(s, _):
+        s.set("stretch_us", 20_000)
+        s.set("stretch_at_us", s.now_us())
+    s, log, driving, station = drive(2.0, events=[(1.0, stretch)])
+    t = log["check_t_s"]
+    telemetry_before = station.last_telemetry
+    assert telemetry_before[1]["overruns"] == 1
+    assert driving[(t > 1.1) & (t < 2.0)].all()
+
+
+def test_a_hung_loop_coasts_by_the_module_timeout_and_the_watchdog_restarts():
+    # At 1.0 s the IMU driver never returns. The module hears nothing and coasts after its 0.1 s
+    # (set and read back at boot); the task watchdog (200 ms) restarts the ESP32, whose setup()
+    # runs again from fresh state and drives once the link has the new nonce.
+    s, log, driving, _ = drive(3.0, events=[(1.0, lambda s, _: s.set("hang_at_us", s.now_us()))])
+    t = log["check_t_s"]
+    stop = first(t, ~driving, 1.0)
+    assert stop <= 1.0 + 0.012 + 0.1 + 0.003
+    assert s.stat("module_timeouts") == 1
+    assert s.boots == 2 and "task watchdog" in s.panics[0][1]
+    assert 1.19 < s.panics[0][0] * 1e-6 - log["start_us"] * 1e-6 < 1.25
+    assert "rock: restarted by the task watchdog" in log["serial"]
+    assert driving[t > 2.5].all()
