@@ -119,7 +119,7 @@ class Sitl:
         for k, name in enumerate(names):
             w.sitl_set_cost(k, int(budget[name]))
         self.models, self.int8 = {}, deploy.Int8Policy
-        self.boots, self.panics, self.text = 0, [], ""
+        self.boots, self.panics, self.text, self.inferences = 0, [], "", []
 
     def set(self, name, value):
         if not self.world.sitl_set(name.encode(), float(value)):
@@ -166,7 +166,9 @@ class Sitl:
         q = np.ctypeslib.as_array(self.world.sitl_infer_input(), (rock.OBS_SIZE,)).copy()
         interpreter.set_input(q[None], 0)
         interpreter.invoke()
-        self.world.sitl_infer_output(int(interpreter.get_output(0)[0, 0]))
+        output = int(interpreter.get_output(0)[0, 0])
+        self.world.sitl_infer_output(output)
+        self.inferences.append((self.now_us(), q, output))
 
     def serial(self) -> str:
         """The sketch's serial output since last asked (and before any reboot)."""

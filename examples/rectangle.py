@@ -62,6 +62,23 @@ def tape_progress(point, previous_m, window_m=0.3, step_m=0.01, reach_m=0.6) -> 
     return max(previous_m, float(candidates[k])) if distances[k] <= reach_m else previous_m
 
 
+def lap_figures(path, completed, time_s, corners_reached, names) -> dict:
+    """The lap's figures from its path (N, 2) sampled every control step: names first, then
+    completed, time, speed, path length, corners, cross-track errors; and the path itself."""
+    errors = cross_track_m(path)
+    straight = errors[on_straights(path)]
+    return {**names, "completed": completed, "time_s": round(time_s, 2),
+            "mean_speed_m_s": round(float(PERIMETER_M / time_s), 4) if completed else 0.0,
+            "path_length_m": round(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), 3),
+            "corners_reached": 4 if completed else min(corners_reached, 3),
+            "cross_track_rms_m": round(float(np.sqrt(np.mean(errors ** 2))), 4),
+            "cross_track_max_m": round(float(errors.max()), 4),
+            # nan if the path never left the corners
+            "cross_track_rms_straights_m": round(float(np.sqrt(np.mean(straight ** 2))), 4)
+            if len(straight) else float("nan"),
+            "path": path, "cross_track_m": errors}
+
+
 def make_controller(controller):
     if callable(controller):
         return controller
@@ -115,22 +132,11 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
     finally:
         env.close()
     path = np.array(path)
-    errors = cross_track_m(path)
-    straight = errors[on_straights(path)]
     passed = int(np.searchsorted(EDGE_START_M[1:], progress, side="right"))   # corners passed
     reached = passed if operator == "tape" else target - 1
-    result = {"controller": name, "terrain": terrain, "operator": operator, "completed": completed,
-              "time_s": round(time_s, 2),
-              "mean_speed_m_s": round(float(PERIMETER_M / time_s), 4) if completed else 0.0,
-              "path_length_m": round(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), 3),
-              "corners_reached": 4 if completed else min(reached, 3),
-              "cross_track_rms_m": round(float(np.sqrt(np.mean(errors ** 2))), 4),
-              "cross_track_max_m": round(float(errors.max()), 4),
-              # nan if the path never left the corners
-              "cross_track_rms_straights_m": round(float(np.sqrt(np.mean(straight ** 2))), 4)
-              if len(straight) else float("nan")}
-    print(result)
-    result["path"], result["cross_track_m"] = path, errors
+    result = lap_figures(path, completed, time_s, reached,
+                         {"controller": name, "terrain": terrain, "operator": operator})
+    print({k: v for k, v in result.items() if k not in ("path", "cross_track_m")})
     if plot:
         import matplotlib.pyplot as plt
         fig, ax = plt.subplots(figsize=(6, 4.5))

@@ -170,3 +170,17 @@ def test_course_runs_end_to_end_in_its_small_version():
 def test_a_robot_far_from_the_tape_makes_no_progress():
     from examples import rectangle
     assert rectangle.tape_progress(np.array([0.0, 5.0]), 1.0) == 1.0
+
+
+def test_smoke_firmware_loop_drives_the_robot_off_the_corner():
+    from examples import firmware_loop
+    lap = firmware_loop.run("projection", seed=2, time_limit_s=3.0)
+    assert not lap["completed"] and lap["path_length_m"] > 0.3 and lap["reboots"] == 0
+    assert "motor module timeout 0.100 s, read back" in lap["serial"]
+
+
+def test_firmware_in_the_loop_completes_the_rectangle_in_policy_mode():
+    from examples import firmware_loop
+    lap = firmware_loop.run("policy", seed=0, time_limit_s=60.0)
+    assert lap["completed"] and lap["corners_reached"] == 4
+    assert lap["overruns"] == 0 and lap["reboots"] == 0 and lap["longest_loop_us"] < 12_000

@@ -66,6 +66,38 @@ def test_sitl_and_the_simulators_firmware_loop_apply_the_voltage_alike():
     assert moved > 0.05 and gap.max() < 1e-5, (moved, gap.max())   # float32 against float64
 
 
+def test_policy_mode_actions_are_the_python_int8_models_on_the_firmwares_observation():
+    # Every telemetry packet carries the action of its step; the step's inference input is the
+    # firmware's int8 observation. deploy.Int8Policy on that observation (dequantised) must give
+    # the same action within one int8 step (the output scale).
+    import deploy
+    station, telemetry = sitl.Station(), []
+    tick = station.tick
+
+    def tick_and_keep(s, now_us):
+        for at, fields in s.telemetry():
+            telemetry.append((at, fields))
+            station.nonce = fields["nonce"]
+        tick(s, now_us)
+    station.tick = tick_and_keep
+    s = sitl.Sitl()
+    env = rock.RockEnv(coast_steps=0, max_lean_deg=30.0)
+    reset(env)
+    sitl.cosimulate(env, s, station, 1.5, operator=lambda p, t: (sitl.POLICY, (0.0, 1.0)))
+    env.close()
+    model = deploy.Int8Policy(deploy.SHIPPED_MODEL)
+    assert s.model_len == len(model.model_bytes) and len(s.inferences) > 50
+    compared = 0
+    for at, fields in telemetry:
+        before = [q for t, q, _ in s.inferences if t <= at]
+        if fields["mode"] != sitl.POLICY or not before:
+            continue
+        obs = (before[-1].astype(np.float32) - model.input_zero_point) * model.input_scale
+        assert abs(model(obs)[0] - fields["action"]) <= model.output_scale + 1e-6
+        compared += 1
+    assert compared >= 5
+
+
 def test_imu_absent_at_boot_coasts_and_says_why():
     s, log, driving, _ = drive(1.0, setup=lambda s: s.set("imu_present", 0))
     assert s.panics == [] and s.boots == 1 and not driving.any()
