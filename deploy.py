@@ -245,6 +245,26 @@ def write_firmware(model_bytes, out_dir=FIRMWARE_DIR, source="(bytes)",
     return {**paths, "arena_bytes": arena}
 
 
+VARIANTS = {"per-tensor": (False, 0.0), "per-channel": (True, 0.0),
+            "per-channel, equalised": (True, 0.5)}   # name -> (per_channel, equalize_alpha)
+SHIPPED_VARIANT = "per-channel, equalised"
+"""What main ships: the one variant that alone met MAX_ERROR's max 0.05 every time compared."""
+
+
+def compare_variants(policy, calibration_obs, held_out_obs, variants=VARIANTS) -> dict:
+    """name -> (model bytes, action_errors on held_out_obs) of each variant, one line each."""
+    results = {}
+    for name, (per_channel, alpha) in variants.items():
+        model_bytes = export_int8(policy, calibration_obs, per_channel=per_channel,
+                                  equalize_alpha=alpha)
+        results[name] = model_bytes, action_errors(policy, Int8Policy(model_bytes), held_out_obs)
+        errors = results[name][1]
+        print(f"{name:>22}: {len(model_bytes)} bytes, |int8 - float| mean "
+              f"{errors['mean_abs_error']:.4f} max {errors['max_abs_error']:.4f} on "
+              f"{errors['samples']} held-out obs")
+    return results
+
+
 def main(checkpoint, station_mac="FF:FF:FF:FF:FF:FF", robot_mac=None, out_dir="runs/deploy",
          ship=False) -> dict:
     """Export, check against MAX_ERROR on held-out observations, then write the model, the model
@@ -256,16 +276,9 @@ def main(checkpoint, station_mac="FF:FF:FF:FF:FF:FF", robot_mac=None, out_dir="r
     policy = agent.load_policy(checkpoint)
     calibration = rollout_observations(policy, episodes=4, seed=20_000)
     held_out = rollout_observations(policy, episodes=4, seed=30_000)
-    report = {}
-    for name, (per_channel, alpha) in {"per-tensor": (False, 0.0), "per-channel": (True, 0.0),
-                                       "per-channel, equalised": (True, 0.5)}.items():
-        model_bytes = export_int8(policy, calibration, per_channel=per_channel,
-                                  equalize_alpha=alpha)
-        report[name] = errors = action_errors(policy, Int8Policy(model_bytes), held_out)
-        print(f"{name:>22}: {len(model_bytes)} bytes, |int8 - float| mean "
-              f"{errors['mean_abs_error']:.4f} max {errors['max_abs_error']:.4f} on "
-              f"{errors['samples']} held-out obs")
-    # Shipped: the last, per-channel weights on equalised layers (alone met max 0.05 every time)
+    variants = compare_variants(policy, calibration, held_out)
+    report = {name: errors for name, (_, errors) in variants.items()}
+    model_bytes, errors = variants[SHIPPED_VARIANT]
     int8 = Int8Policy(model_bytes)
     errors = {**errors, "input_step_max_error": input_step_error(policy, int8, held_out)}
     arena, macs = arena_bytes(model_bytes), agent.mac_count(policy.model)

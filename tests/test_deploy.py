@@ -179,3 +179,19 @@ def test_a_model_over_its_error_bounds_is_not_written(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="misses its error bounds.*nothing written"):
         deploy.main(str(tmp_path / "steep.pt"), "24:6F:28:AA:BB:CC", out_dir=str(out))
     assert not out.exists()
+
+
+def test_main_ships_the_named_variant_whatever_the_order(tmp_path, monkeypatch):
+    # The shipped variant listed first: main must still write its bytes, not the last ones'.
+    shipped_bytes = open(deploy.SHIPPED_MODEL, "rb").read()
+    good = {"mean_abs_error": 0.001, "max_abs_error": 0.01, "samples": 300}
+    variants = {deploy.SHIPPED_VARIANT: (shipped_bytes, good), "other": (b"not a model", good)}
+    monkeypatch.setattr(deploy, "rollout_observations", lambda policy, episodes, seed:
+                        np.zeros((300, rock.OBS_SIZE), np.float32))
+    monkeypatch.setattr(deploy, "compare_variants", lambda *args: variants)
+    monkeypatch.setattr(deploy, "input_step_error", lambda *args: 0.0)
+    result = deploy.main(os.path.join(deploy.HERE, "policies", "rock_policy.pt"),
+                         "24:6F:28:AA:BB:CC", out_dir=str(tmp_path))
+    assert open(tmp_path / "rock_policy_int8.tflite", "rb").read() == shipped_bytes
+    assert set(result) >= {deploy.SHIPPED_VARIANT, "other"}
+    assert deploy.SHIPPED_VARIANT in deploy.VARIANTS
