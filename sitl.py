@@ -17,6 +17,7 @@ the state at t_k, the sketch runs to t_k + 1.5 ms, and the module's output then 
 """
 import ctypes
 import hashlib
+import itertools
 import os
 import shutil
 import subprocess
@@ -33,7 +34,7 @@ SITL_DIR = os.path.join(FIRMWARE, "sitl")
 STATION_MAC = "24:6F:28:00:00:01"
 """The station the world's radio speaks as (world.cpp); the SITL build pairs the sketch with it."""
 STOP, PROJECTION, POLICY = 0, 1, 2
-_ACTIVE = []
+_ACTIVE, _BOOTS, _HANDLES = [], itertools.count(), set()
 
 
 def _sources():
@@ -89,7 +90,7 @@ class Sitl:
     """The world and the sketch in it. set() names a fault or setting (world.cpp, sitl_set):
     imu_present, imu_quantize, imu_anchor_us, imu_nack_from_us / _until_us, imu_stall_from_us /
     _until_us, imu_reset_at_us, stretch_at_us with stretch_us, hang_at_us, motor_latency_us,
-    motor_reset, largest_block; times are world microseconds, -1 is never."""
+    motor_reset; times are world microseconds, -1 is never."""
 
     def __init__(self, budget=None, build_dir=None):
         import deploy
@@ -127,11 +128,16 @@ class Sitl:
 
     def boot(self):
         """Loads a fresh copy of the sketch and starts it: setup() runs at the next run_until."""
-        copy = os.path.join(os.path.dirname(self.paths["sketch"]), f"boot-{os.getpid()}-"
-                            f"{id(self)}-{self.boots}.so")
+        # A new name every time: dlopen hands back an already loaded library of the same name,
+        # with its old state.
+        copy = os.path.join(os.path.dirname(self.paths["sketch"]),
+                            f"boot-{os.getpid()}-{next(_BOOTS)}.so")
         shutil.copy(self.paths["sketch"], copy)
         self.sketch = ctypes.CDLL(copy)
         os.remove(copy)                     # loaded: the file is no longer needed
+        if self.sketch._handle in _HANDLES:
+            raise RuntimeError(f"{copy} was loaded before: the sketch would not start afresh")
+        _HANDLES.add(self.sketch._handle)
         self.flash_model = ctypes.addressof(ctypes.c_ubyte.in_dll(self.sketch, "g_rock_model"))
         self.model_len = ctypes.c_uint.in_dll(self.sketch, "g_rock_model_len").value
         self.world.sitl_boot(self.sketch.sitl_setup, self.sketch.sitl_loop)
@@ -249,11 +255,12 @@ class Station:
         self.rng = np.random.default_rng(seed)
         self.nonce, self.sequence, self.next_us, self.sent = 0, 0, 0, []
         self.mode, self.direction, self.silent, self.fixed_mode = STOP, (1.0, 0.0), False, None
-        self.last_delivery_us = None
+        self.last_delivery_us, self.heard = None, []     # heard: (time_us, telemetry) packets
 
     def tick(self, sitl: Sitl, now_us):
         for at, fields in sitl.telemetry():
-            self.nonce, self.last_telemetry = fields["nonce"], (at, fields)
+            self.nonce = fields["nonce"]
+            self.heard.append((at, fields))
         while self.next_us <= now_us:
             if not self.silent:
                 self.sequence += 1

@@ -4,12 +4,11 @@ packets over the simulated radio; beside it the same lap in Python (examples/rec
 projection controller, or the int8 model in the host's TFLite Micro).
 
     python examples/firmware_loop.py                          # both modes, seeds 0 1 2
-    python examples/firmware_loop.py --modes policy --seeds 0 --model-in flash
+    python examples/firmware_loop.py --modes policy --seeds 0 1 2 3 4 5 6 7 8 9
 
-In policy mode the sketch copies the model into internal RAM when the largest free block holds it
-and 64 KB more (firmware/README.md); --model-in sets that block in the simulated ESP32 (ram:
-512 KB, flash: 160 KB) and so where the weights are read from, and the inference time (the budget,
-robot.FIRMWARE_BUDGET_US).
+In policy mode the weights are read from flash (firmware/README.md, "Where the model lives"):
+the budget's 6.5 ms of inference (robot.FIRMWARE_BUDGET_US) puts the voltage about 10 ms into the
+12 ms step.
 """
 import numpy as np
 
@@ -20,7 +19,6 @@ from examples import rectangle
 
 MODES = {"projection": (sitl.PROJECTION, "projection"), "policy": (sitl.POLICY, "int8")}
 """Station mode and the Python controller whose lap stands beside the firmware's."""
-LARGEST_BLOCK = {"ram": 512 * 1024, "flash": 160 * 1024}
 
 
 def tape_operator(mode):
@@ -37,39 +35,32 @@ def tape_operator(mode):
     return operator, state
 
 
-def run(mode="projection", seed=0, time_limit_s=120.0, model_in="ram", plot=False,
-        out_dir=None) -> dict:
+def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None) -> dict:
     """One lap with the compiled firmware. Returns rectangle.lap_figures of its path (sampled every
     control step from the release), the telemetry's longest step times, and the serial text."""
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} must be one of {sorted(MODES)}")
-    if model_in not in LARGEST_BLOCK:
-        raise ValueError(f"model_in={model_in!r} must be one of {sorted(LARGEST_BLOCK)}")
     s = sitl.Sitl()
-    s.set("largest_block", LARGEST_BLOCK[model_in])
     env = rock.RockEnv(coast_steps=0, command_period_s=None, max_lean_deg=0.0,
                        episode_s=time_limit_s)
     operator, lap = tape_operator(MODES[mode][0])
-    station, loop_us = sitl.Station(seed=seed), []
-
-    def until(t_s, state):
-        if hasattr(station, "last_telemetry"):
-            loop_us.append(station.last_telemetry[1]["loop_us"])
-        return lap["completed"]
+    station = sitl.Station(seed=seed)
     try:
         env.reset(seed=seed, options={"position": rectangle.CORNERS[0], "yaw": 0.0,
                                       "command": (1.0, 0.0)})
-        log = sitl.cosimulate(env, s, station, time_limit_s, operator=operator, until=until)
+        log = sitl.cosimulate(env, s, station, time_limit_s, operator=operator,
+                              until=lambda t_s, state: lap["completed"])
     finally:
         env.close()
     path = log["position"][3::4, :2]                 # the end of every control step
     passed = int(np.searchsorted(rectangle.EDGE_START_M[1:], lap["progress"], side="right"))
     result = rectangle.lap_figures(path, lap["completed"], len(path) * env.params.control_period_s,
                                    passed, {"controller": f"firmware {mode}",
-                                            "model_in": model_in if mode == "policy" else "-",
                                             "seed": seed})
-    telemetry = station.last_telemetry[1] if hasattr(station, "last_telemetry") else {}
-    result.update(longest_loop_us=max(loop_us, default=0), overruns=telemetry.get("overruns"),
+    heard = [fields for _, fields in station.heard[1:]]      # the first reports the boot
+    result.update({f"median_{k}": int(np.median([f[k] for f in heard])) for k in
+                   ("sense_us", "loop_us", "inference_us")})
+    result.update(longest_loop_us=max(f["loop_us"] for f in heard), overruns=heard[-1]["overruns"],
                   reboots=s.boots - 1, serial=log["serial"])
     if plot:
         import matplotlib.pyplot as plt
@@ -88,23 +79,23 @@ def run(mode="projection", seed=0, time_limit_s=120.0, model_in="ram", plot=Fals
 
 SHOWN = ("controller", "seed", "completed", "time_s", "mean_speed_m_s", "cross_track_rms_m",
          "cross_track_max_m")
+FIRMWARE_SHOWN = ("median_sense_us", "median_loop_us", "median_inference_us", "longest_loop_us",
+                  "overruns", "reboots")
 
 
-def compare(modes=("projection", "policy"), seeds=(0, 1, 2), model_in="ram",
-            time_limit_s=120.0) -> list:
+def compare(modes=("projection", "policy"), seeds=(0, 1, 2), time_limit_s=120.0) -> list:
     """Each mode's lap with the firmware and in Python, per seed, printed one line each, then
     how many laps each completed and their times."""
     rows = []
     for mode in modes:
         for seed in seeds:
-            firmware_lap = run(mode, seed, time_limit_s, model_in=model_in)
+            firmware_lap = run(mode, seed, time_limit_s)
             python_lap = rectangle.run(MODES[mode][1], seed=seed, plot=False,
                                        time_limit_s=time_limit_s)
             python_lap["seed"] = seed
             for lap in (firmware_lap, python_lap):
-                print({key: lap.get(key) for key in SHOWN}
-                      | ({"longest_loop_us": lap["longest_loop_us"], "overruns": lap["overruns"],
-                          "reboots": lap["reboots"]} if lap is firmware_lap else {}))
+                print({key: lap.get(key) for key in SHOWN + (FIRMWARE_SHOWN if lap is
+                                                                firmware_lap else ())})
             rows.append((firmware_lap, python_lap))
     for mode in modes:
         for k, side in enumerate(("firmware", "python")):
@@ -121,6 +112,5 @@ if __name__ == "__main__":
     parser.add_argument("--modes", nargs="+", default=["projection", "policy"],
                         choices=sorted(MODES))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--model-in", default="ram", choices=sorted(LARGEST_BLOCK))
     args = parser.parse_args()
-    compare(args.modes, args.seeds, args.model_in)
+    compare(args.modes, args.seeds)

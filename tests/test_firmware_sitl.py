@@ -71,15 +71,7 @@ def test_policy_mode_actions_are_the_python_int8_models_on_the_firmwares_observa
     # firmware's int8 observation. deploy.Int8Policy on that observation (dequantised) must give
     # the same action within one int8 step (the output scale).
     import deploy
-    station, telemetry = sitl.Station(), []
-    tick = station.tick
-
-    def tick_and_keep(s, now_us):
-        for at, fields in s.telemetry():
-            telemetry.append((at, fields))
-            station.nonce = fields["nonce"]
-        tick(s, now_us)
-    station.tick = tick_and_keep
+    station = sitl.Station()
     s = sitl.Sitl()
     env = rock.RockEnv(coast_steps=0, max_lean_deg=30.0)
     reset(env)
@@ -88,7 +80,7 @@ def test_policy_mode_actions_are_the_python_int8_models_on_the_firmwares_observa
     model = deploy.Int8Policy(deploy.SHIPPED_MODEL)
     assert s.model_len == len(model.model_bytes) and len(s.inferences) > 50
     compared = 0
-    for at, fields in telemetry:
+    for at, fields in station.heard:
         before = [q for t, q, _ in s.inferences if t <= at]
         if fields["mode"] != sitl.POLICY or not before:
             continue
@@ -191,8 +183,7 @@ def test_an_overrunning_iteration_is_resynchronised_and_counted():
         s.set("stretch_at_us", s.now_us())
     s, log, driving, station = drive(2.0, events=[(1.0, stretch)])
     t = log["check_t_s"]
-    telemetry_before = station.last_telemetry
-    assert telemetry_before[1]["overruns"] == 1
+    assert station.heard[-1][1]["overruns"] == 1
     assert driving[(t > 1.1) & (t < 2.0)].all()
 
 

@@ -9,7 +9,6 @@
 #include <Arduino.h>
 #include <WiFi.h>
 #include <Wire.h>
-#include <esp_heap_caps.h>
 #include <esp_now.h>
 #include <esp_random.h>
 #include <esp_system.h>
@@ -295,19 +294,10 @@ static bool start_radio() {
 
 // The policy.
 
-// The weights are read once per inference. From flash, through the cache, 214 KB take an estimated
-// 6-7 ms; from internal RAM far less (README, timing budget). So the model is copied there when it
-// fits with room to spare for the WiFi driver's buffers, after the radio has taken its own.
-static const unsigned char* model_in_internal_ram() {
-  const size_t reserve = 64 * 1024;
-  if (heap_caps_get_largest_free_block(MALLOC_CAP_INTERNAL) < g_rock_model_len + reserve)
-    return g_rock_model;
-  void* copy = heap_caps_aligned_alloc(16, g_rock_model_len, MALLOC_CAP_INTERNAL | MALLOC_CAP_8BIT);
-  if (copy == nullptr) return g_rock_model;
-  memcpy(copy, g_rock_model, g_rock_model_len);
-  return (const unsigned char*)copy;
-}
-
+// The weights stay in flash and are read through the cache at every inference: an estimated
+// 6.5 ms, so the voltage reaches the module about 10 ms into the 12 ms step (README, "Where the
+// model lives"). A copy in internal RAM would need one free block of 280 KB with WiFi up, which
+// was not measured; and one place, always the same, gives the policy one delay to be trained for.
 #ifdef ROCK_SELFTEST_COUNT
 static const int8_t selftest_inputs[ROCK_SELFTEST_COUNT][ROCK_OBS_SIZE] = ROCK_SELFTEST_INPUTS;
 static const int8_t selftest_outputs[ROCK_SELFTEST_COUNT] = ROCK_SELFTEST_OUTPUTS;
@@ -331,14 +321,12 @@ static bool policy_selftest() {
 }
 
 static void setup_policy() {
-  const unsigned char* model_bytes = model_in_internal_ram();
-  const tflite::Model* model = tflite::GetModel(model_bytes);
+  const tflite::Model* model = tflite::GetModel(g_rock_model);
   ROCK_REGISTER_OPS(resolver);
   static tflite::MicroInterpreter static_interpreter(model, resolver, tensor_arena,
                                                      ROCK_ARENA_BYTES);
   interpreter = &static_interpreter;
-  Serial.printf("rock: model %u B in %s\n", g_rock_model_len,
-                model_bytes == g_rock_model ? "flash (inference slower, README)" : "internal RAM");
+  Serial.printf("rock: model %u B, read from flash\n", g_rock_model_len);
   if (interpreter->AllocateTensors() != kTfLiteOk) {
     Serial.printf("rock: AllocateTensors failed (arena %d B): policy mode coasts\n",
                   ROCK_ARENA_BYTES);

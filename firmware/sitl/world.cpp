@@ -1,4 +1,5 @@
-// world.cpp: the simulated world the host-compiled rock.ino runs in (firmware/sitl/README.md).
+// world.cpp: the simulated world the host-compiled rock.ino runs in (firmware/README.md, "The
+// firmware in the loop").
 // Virtual time advances only by the cost of each call the sketch makes (world_cost, the table
 // robot.FIRMWARE_BUDGET_US). The sketch runs as a coroutine (ucontext): it runs until the host's
 // horizon, then the host steps the physics and sets the sensors, and resumes it. The motor module,
@@ -57,7 +58,7 @@ uint64_t hang_at_us = ~0ull;
 uint32_t stretch_us = 0;
 std::deque<Report> imu_queue;
 
-// ESP-NOW, the task watchdog, the heap, inference.
+// ESP-NOW, the task watchdog, inference.
 world_recv_cb radio_cb = nullptr;
 std::deque<Packet> radio_in;
 std::vector<Packet> radio_out;
@@ -65,7 +66,6 @@ int critical_depth = 0;
 uint32_t wdt_timeout_ms = 0;
 bool wdt_subscribed = false;
 uint64_t wdt_fed_us = 0;
-size_t largest_block = 160 * 1024;
 const void* infer_model = nullptr;
 int8_t infer_input[64], infer_output = 0;
 
@@ -269,7 +269,6 @@ void world_wdt_add() { wdt_subscribed = true; wdt_fed_us = now_us; }
 void world_wdt_feed() { wdt_fed_us = now_us; }
 int world_reset_reason() { return reset_reason; }
 
-size_t world_largest_internal_block() { return largest_block; }
 void world_infer(const void* model, const int8_t* input, int8_t* output) {
   infer_model = model;
   memcpy(infer_input, input, 45);
@@ -293,6 +292,7 @@ void sitl_set_cost(int k, uint32_t us) { if (k >= 0 && k < SITL_COST_COUNT) cost
 // A power-on of everything: the module forgets its unsaved settings, the sensor its reports.
 void sitl_power_on() {
   now_us = boot_us = horizon_us = first_loop_us = loops = 0;
+  random_state = 0x9E3779B97F4A7C15ull;
   state = IDLE; serial_text.clear(); panic_text.clear(); reset_reason = 0; boots = 0;
   to_module.clear(); to_robot.clear(); module_frame.clear(); radio_in.clear(); radio_out.clear();
   robot_line_free_us = module_line_free_us = module_heard_us = 0;
@@ -305,7 +305,6 @@ void sitl_power_on() {
   imu_nack_from_us = imu_nack_until_us = 0;
   imu_stall_from_us = imu_stall_until_us = imu_reset_at_us = stretch_at_us = hang_at_us = ~0ull;
   stretch_us = motor_latency_us = 0;
-  largest_block = 160 * 1024;
 }
 
 // Starts (or restarts) the sketch: its setup() then loop() forever, from a fresh copy.
@@ -416,7 +415,6 @@ int sitl_set(const char* name, double value) {
     module_driving = false;
     module_timeout_s = module_saved_timeout_s;
   }
-  else if (n == "largest_block") largest_block = (size_t)value;
   else return 0;
   return 1;
 }

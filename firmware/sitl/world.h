@@ -58,6 +58,5 @@ void world_wdt_add();
 void world_wdt_feed();
 int world_reset_reason();                      // 0 power on, 1 panic, 2 task watchdog
 
-size_t world_largest_internal_block();
 void world_infer(const void* model, const int8_t* input, int8_t* output);
 }
