@@ -10,6 +10,9 @@ In policy mode the weights are read from flash (firmware/README.md, "Where the m
 the budget's 6.5 ms of inference (robot.FIRMWARE_BUDGET_US) puts the voltage about 10 ms into the
 12 ms step.
 """
+import contextlib
+import io
+
 import numpy as np
 
 import examples
@@ -90,8 +93,9 @@ def compare(modes=("projection", "policy"), seeds=(0, 1, 2), time_limit_s=120.0)
     for mode in modes:
         for seed in seeds:
             firmware_lap = run(mode, seed, time_limit_s)
-            python_lap = rectangle.run(MODES[mode][1], seed=seed, plot=False,
-                                       time_limit_s=time_limit_s)
+            with contextlib.redirect_stdout(io.StringIO()):      # printed below, as a row
+                python_lap = rectangle.run(MODES[mode][1], seed=seed, plot=False,
+                                           time_limit_s=time_limit_s)
             python_lap["seed"] = seed
             for lap in (firmware_lap, python_lap):
                 print({key: lap.get(key) for key in SHOWN + (FIRMWARE_SHOWN if lap is

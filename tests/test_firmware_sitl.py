@@ -15,6 +15,12 @@ pytestmark = pytest.mark.skipif(shutil.which("g++") is None, reason="g++ is not 
 PERIOD_S = 0.012
 
 
+@pytest.fixture(scope="module", autouse=True)
+def built():
+    """The sketch and the world compiled once for this file (about 5 s with g++ -O1)."""
+    return sitl.build()
+
+
 def reset(env, seed=0):
     # Leaned 0-30 degrees: a shell exactly on its side has w_z = 0, where eq. (2)'s branch (+pi
     # when w_z < 0) is decided by float rounding, differently in float32 and float64.
@@ -200,3 +206,17 @@ def test_a_hung_loop_coasts_by_the_module_timeout_and_the_watchdog_restarts():
     assert 1.19 < s.panics[0][0] * 1e-6 - log["start_us"] * 1e-6 < 1.25
     assert "rock: restarted by the task watchdog" in log["serial"]
     assert driving[t > 2.5].all()
+
+
+def test_a_module_reset_keeps_the_saved_timeout_guarding_the_motor():
+    # The module resets at 1.0 s (it forgets what was not saved) and the loop hangs 20 ms later,
+    # before the next once-a-second resend: the timeout saved at boot still coasts the motor
+    # within its 0.1 s of the last command (unsaved, the module would drive on).
+    def reset_then_hang(s, _):
+        s.set("motor_reset", 1)
+        s.set("hang_at_us", s.now_us() + 20_000)
+    s, log, driving, _ = drive(1.5, events=[(1.0, reset_then_hang)])
+    t = log["check_t_s"]
+    assert s.stat("module_timeout_s") == pytest.approx(0.1)
+    assert driving[(t > 1.0) & (t < 1.02)].any()               # it drove again after the reset
+    assert first(t, ~driving, 1.02) <= 1.02 + 0.012 + 0.1 + 0.003
