@@ -157,6 +157,15 @@ def test_link_lost_coasts_within_300_ms():
     assert 0.252 <= stop - last_packet_s <= 0.300
 
 
+def test_a_lossy_delayed_link_still_drives():
+    # 30 % of the packets lost, the rest 5 ms late: 12 lost in a row (0.3^12, 5e-7) would be needed
+    # to reach the 252 ms after which the link counts as lost.
+    station = sitl.Station(loss=0.3, delay_us=5000, seed=1)
+    s, log, driving, _ = drive(2.0, station=station)
+    t = log["check_t_s"]
+    assert driving[t > 0.5].all()
+
+
 def test_replayed_packets_are_ignored():
     # From 1.0 s the station sends stop; the radio replays old projection packets (half of the
     # periods). The robot stays stopped.
