@@ -116,15 +116,16 @@ def test_imu_stalling_mid_run_coasts_within_the_freshness_limit():
 
 
 def test_a_nacked_report_enable_is_retried_without_hanging_the_loop():
-    # The BNO085 resets itself at 1.0 s and NACKs its address for 200 ms. The library's transport
+    # The BNO085 resets itself at 1.0 s (the next step reads its reset) and from 15 ms later NACKs
+    # its address for 200 ms, as the sketch enables the report again. The library's transport
     # would retry the enable's write for all that time; the sketch probes first and coasts.
     marks = {}
 
     def reset_and_nack(s, _):
         marks["loops"] = s.stat("loops")
         s.set("imu_reset_at_us", s.now_us())
-        s.set("imu_nack_from_us", s.now_us())
-        s.set("imu_nack_until_us", s.now_us() + 200_000)
+        s.set("imu_nack_from_us", s.now_us() + 15_000)
+        s.set("imu_nack_until_us", s.now_us() + 215_000)
     s, log, driving, _ = drive(1.6, events=[(1.0, reset_and_nack), (1.1, lambda s, _: marks.update(
         middle=s.stat("loops")))])
     t = log["check_t_s"]

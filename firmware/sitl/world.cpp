@@ -227,9 +227,12 @@ int world_uart_read(uint8_t* bytes, int length) {
   return n;
 }
 
+bool world_imu_nacking() {
+  return !imu_present || (now_us >= imu_nack_from_us && now_us < imu_nack_until_us);
+}
 bool world_i2c_probe() {
   world_cost(SITL_COST_i2c_probe);
-  return imu_present && !(now_us >= imu_nack_from_us && now_us < imu_nack_until_us);
+  return !world_imu_nacking();
 }
 void world_imu_begun() { imu_enabled = false; imu_queue.clear(); imu_reset_flag = true; }
 void world_imu_enable(uint32_t period_us) {

@@ -41,6 +41,7 @@ int world_uart_available();
 int world_uart_read(uint8_t* bytes, int length);
 
 bool world_i2c_probe();                        // the BNO085 ACKs its address now
+bool world_imu_nacking();                      // the BNO085 NACKs now (no time spent)
 void world_imu_begun();                        // begin_I2C reset the sensor: reports off
 void world_imu_enable(uint32_t period_us);
 bool world_imu_pending();

@@ -3,9 +3,10 @@
 //  - begin_I2C returns false before sh2_open when the address does not answer; the transport handle
 //    stays NULL and the next sh2_service dereferences it (here: a panic, as on the chip);
 //  - every report is decoded into the one sh2_SensorValue_t last given to getSensorEvent; before
-//    the first call that pointer is NULL, and a report decoded then (during enableReport) writes
-//    through it (a panic);
-//  - shtp_send retries a NACKed write for as long as the sensor NACKs (the loop blocks);
+//    the first call that pointer is NULL, and a report decoded then writes through it (a panic);
+//  - enableReport sends its request at once, but shtp_send retries a NACKed write, servicing the
+//    transport between tries, for as long as the sensor NACKs (the loop blocks; a report read
+//    between tries is decoded through that pointer);
 //  - over I2C the gyro-integrated rotation vector has no timestamp: getSensorEvent says "new"
 //    whenever the value's id is that report's;
 //  - the sensor's reset (at begin_I2C, or by itself) is reported once through wasReset.
@@ -58,8 +59,10 @@ class Adafruit_BNO08x {
   bool enableReport(sh2_SensorId_t sensor_id, uint32_t interval_us = 10000) {
     (void)sensor_id;
     if (!shtp_open_) world_panic("LoadProhibited: sh2_setSensorConfig on an unopened transport");
-    while (!world_i2c_probe()) service();        // shtp_send: retry while the write is NACKed
-    service();                                   // opProcess services until the response
+    // setSensorConfigStart sends the request and completes the op at once; shtp_send retries a
+    // NACKed write, servicing the transport between tries, for as long as the sensor NACKs.
+    while (world_imu_nacking()) service();
+    world_cost(SITL_COST_i2c_probe);             // the request's write
     world_imu_enable(interval_us);
     return true;
   }
@@ -70,6 +73,7 @@ class Adafruit_BNO08x {
     if (!shtp_open_) world_panic("LoadProhibited: sh2_service -> shtp_service(NULL): begin_I2C "
                                  "had failed, the transport was never opened");
     world_imu_read_hook();
+    if (world_imu_nacking()) { world_cost(SITL_COST_imu_poll); return; }   // the read fails
     if (world_imu_take_reset()) reset_occurred_ = true;
     if (!world_imu_pending()) { world_cost(SITL_COST_imu_poll); return; }
     world_cost(SITL_COST_imu_report);
