@@ -78,8 +78,8 @@ static float last_action = 0.0f;
 static uint8_t last_mode = ROCK_MODE_STOP;
 
 // The IMU's state. The library decodes every report into the last sh2_SensorValue_t given to
-// getSensorEvent, also during enableReport; so that is this one, for the whole run, given before
-// the first enable (until then the library's pointer is NULL).
+// getSensorEvent, also inside enableReport while it retries a NACKed write; so that is this one,
+// for the whole run, given before the first enable (until then the library's pointer is NULL).
 static sh2_SensorValue_t imu_value;
 static bool imu_found = false;                  // begin_I2C succeeded: the transport is open
 static bool imu_reports_on = false;             // the report is on since the sensor's last reset
