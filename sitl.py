@@ -23,6 +23,7 @@ import shutil
 import subprocess
 import tempfile
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import robot

@@ -13,7 +13,7 @@ deploy.equalize on the shipped policy).
 import math
 import os
 
-import configs  # noqa: F401  # first: it pins the CPU kernels before numpy and torch load
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import examples

@@ -13,6 +13,7 @@ the budget's 6.5 ms of inference (robot.FIRMWARE_BUDGET_US) puts the voltage abo
 import contextlib
 import io
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import examples

@@ -4,6 +4,7 @@ sketch's real glue. Times are from the end of setup() (t = 0); the robot steps e
 import math
 import shutil
 
+import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import pytest
 
