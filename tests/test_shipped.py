@@ -1,6 +1,6 @@
 """The shipped policy is what the README's training command trains.
 
-The whole run takes about 20 minutes; the tests replay its warm start and first PPO iterations
+The whole run takes about 21 minutes; the tests replay its warm start and first PPO iterations
 (about two minutes) and compare the weights with the digest the run recorded at that point where
 the CPU kernels are the ones it was trained with (configs.kernels), and its first iteration's
 figures with the shipped log's within a measured tolerance everywhere."""
@@ -54,7 +54,7 @@ REPLAY_TOLERANCE = {"velocity_along_m_s": 0.06, "value_loss": 0.15}
 iteration may differ from the shipped log's by at most this much (the velocity along the command
 in its rollout, m/s; the critic's loss, as a fraction). The warm start's cloned policy differs in
 its last bits and the rollout it drives diverges; measured across three platforms, iteration 1
-spread 0.024 m/s and 3.4 % (docs/RESULTS.md, "What replays bit for bit")."""
+spread 0.024 m/s and 3.5 % (docs/RESULTS.md, "What replays bit for bit")."""
 
 
 @pytest.fixture(scope="module")

@@ -110,12 +110,13 @@ print({key: log[key] for key in ("steps", "velocity_along_m_s", "policy_loss", "
 # The shipped policy is 3.0 M steps of the teacher recipe (`recipe.py`: start from a copy of the
 # projection controller, then PPO with an imitation term), 21 minutes on two cores. Its log is in
 # the repository. The dashed line is the projection controller's velocity along the command on
-# rough ground (0.16-0.18 m/s in `docs/RESULTS.md`); the training rollouts mix flat and rough
-# ground and the exploration noise, so the line is a landmark, not a score.
+# rough ground (0.16-0.18 m/s in `docs/RESULTS.md`, 0.171 on its 400 held-out episodes); the
+# training rollouts mix flat and rough ground and the exploration noise, so the line is a landmark,
+# not a score.
 
 # %%
 policy = agent.load_policy()
-curve = learning_curve.run(f"{agent.HERE}/policies/rock_policy_log.csv", baseline_m_s=0.16)
+curve = learning_curve.run(f"{agent.HERE}/policies/rock_policy_log.csv", baseline_m_s=0.171)
 plt.show()
 
 # %% [markdown]
