@@ -258,7 +258,7 @@ class RockEnv(gymnasium.Env):
         self.last_motor_velocity, self.volts, self.mean_velocity = 0.0, 0.0, np.zeros(2)
         self._state = self.state()
         self.history = [self._frame(self._state, rotation_matrix(self._state.quat))] * OBS_HISTORY
-        return self._observation(), self._info({})
+        return self._observation(), self._info({}, self.command)
 
     def _command_interval(self, rng):
         if self.task.command_period_s is None:
@@ -327,13 +327,13 @@ class RockEnv(gymnasium.Env):
     def _observation(self):
         return np.concatenate(self.history).astype(np.float32)
 
-    def _info(self, terms, command=None, coasting=False):
+    def _info(self, terms, command, coasting=False):
         """command: the one the step's action saw (its reward's); coasting: the action was forced
         to 0, so the policy's sample had no effect."""
         s = self._state
-        return {"reward_terms": terms, "command": (self.command if command is None else command)
-                .copy(), "position": np.array(s.position), "velocity": np.array(s.linear),
-                "motor_angle": s.motor_angle, "gain": self.gain, "coasting": coasting}
+        return {"reward_terms": terms, "command": command.copy(), "position": np.array(s.position),
+                "velocity": np.array(s.linear), "motor_angle": s.motor_angle, "gain": self.gain,
+                "coasting": coasting}
 
     def step(self, action):
         """Actuation, the operator's new command, then the observation, the reward against the

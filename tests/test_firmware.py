@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import rock
+from sitl import crc8  # the station's CRC-8 in Python, written once
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 CORE = os.path.join(ROOT, "firmware", "libraries", "rock_core", "src")
@@ -124,15 +125,6 @@ def test_projection_controller_and_velocity_loop_match(harness):
         expected = np.clip(params.velocity_gain_v_per_rad_s * (target - w), -params.voltage_limit_v,
                            params.voltage_limit_v)
         assert float(v) == pytest.approx(expected, abs=1e-5)
-
-
-def crc8(data):
-    crc = 0
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x07) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc
 
 
 def pack(mode, dx, dy, seq):
