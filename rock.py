@@ -52,6 +52,9 @@ class TaskConfig:
     coast_steps: int = 100
     """Of every coast_period steps, the first coast_steps force the action to 0; 0: off."""
     coast_period: int = 400
+    coast_random_phase: bool = True
+    """Each episode starts at a random point of the coasting period, so parallel robots coast at
+    different times and every rollout mixes coasting and acting; False: each starts coasting."""
     max_lean_deg: float = 90.0
     """Reset: the body leans 0..this about a random horizontal axis from lying on its side."""
     terrain_size_m: float = 5.0
@@ -256,6 +259,9 @@ class RockEnv(gymnasium.Env):
             self.next_command_step = None
         self.last_action = 0.0
         self.last_motor_velocity, self.volts, self.mean_velocity = 0.0, 0.0, np.zeros(2)
+        self.coast_phase = 0                    # drawn last: the draws above stay as they were
+        if self.task.coast_steps and self.task.coast_random_phase:
+            self.coast_phase = int(rng.integers(self.task.coast_period))
         self._state = self.state()
         self.history = [self._frame(self._state, rotation_matrix(self._state.quat))] * OBS_HISTORY
         return self._observation(), self._info({}, self.command)
@@ -343,8 +349,8 @@ class RockEnv(gymnasium.Env):
         action = np.asarray(action, dtype=float).reshape(-1)
         if action.shape != (1,) or not np.all(np.isfinite(action)):
             raise ValueError(f"action {action!r} must be one finite value in [-1, 1]")
-        coasting = bool(self.task.coast_steps
-                        and self.steps % self.task.coast_period < self.task.coast_steps)
+        coasting = bool(self.task.coast_steps and (self.steps + self.coast_phase)
+                        % self.task.coast_period < self.task.coast_steps)
         a = 0.0 if coasting else float(np.clip(action[0], -1.0, 1.0))  # coasting: as the authors
         self._actuate(a)                                                # trained
         self.steps += 1

@@ -463,11 +463,28 @@ def test_the_reward_is_scored_against_the_command_the_action_saw(mode):
 
 
 def test_coasting_steps_say_so_in_info():
-    env = rock.RockEnv(terrain="flat", coast_steps=3, coast_period=5)
+    env = rock.RockEnv(terrain="flat", coast_steps=3, coast_period=5, coast_random_phase=False)
     try:
         env.reset(seed=0)
         flags = [env.step([1.0])[4]["coasting"] for _ in range(10)]
         assert flags == [True, True, True, False, False] * 2
         assert env.last_action == 1.0                                   # a step that acted
+    finally:
+        env.close()
+
+
+def test_each_episode_starts_at_a_random_point_of_the_coasting_period():
+    env = rock.RockEnv(terrain="flat", coast_steps=3, coast_period=5)
+    pattern = [True, True, True, False, False]
+    try:
+        starts = set()
+        for seed in range(8):
+            env.reset(seed=seed)
+            flags = [env.step([1.0])[4]["coasting"] for _ in range(10)]
+            start = env.coast_phase
+            assert 0 <= start < 5
+            assert flags == (pattern[start:] + pattern[:start]) * 2     # the same 3-in-5 rhythm
+            starts.add(start)
+        assert len(starts) >= 3                                         # not all in step
     finally:
         env.close()
