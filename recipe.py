@@ -41,6 +41,10 @@ class RecipeConfig:
     policy where its advantages are clear. 0: none."""
     imitation_end: float = 1.0
     """The imitation weight at the last iteration as a fraction of imitation_coef (linear); 0-1."""
+    imitation_full_stick: float = 1.0
+    """A sample's imitation weight at full stick as a fraction of that at rock.STICK_PRECISE
+    (linear in the command's length between, robot.gait); 1: the same at every deflection, 0: the
+    precise stick imitates, full stick is PPO's alone (the two gaits)."""
     teacher_ramp_rad: float = 0.5
     """Width of the ramp that replaces the teacher's jump at an error of +-pi; 0 keeps the jump."""
     critic_warmup_iterations: int = 0
@@ -51,7 +55,7 @@ class RecipeConfig:
         shell.check_ranges(self, {
             "warm_start_steps": (0, 1e9), "warm_start_noise": (0.0, 2.0),
             "imitation_coef": (0.0, 100.0),
-            "imitation_end": (0.0, 1.0),
+            "imitation_end": (0.0, 1.0), "imitation_full_stick": (0.0, 1.0),
             "teacher_ramp_rad": (0.0, np.pi), "critic_warmup_iterations": (0, 1e6)})
 
 
@@ -102,6 +106,13 @@ def imitation_weight(config: RecipeConfig, iteration: int, iterations: int) -> f
     return config.imitation_coef * (1.0 - (1.0 - config.imitation_end) * progress)
 
 
+def stick_weights(obs, full_stick=1.0) -> np.ndarray:
+    """Each sample's imitation weight (B,) from its command's length: 1 at rock.STICK_PRECISE,
+    full_stick at STICK_FULL, linear between (exactly 1 everywhere when full_stick = 1)."""
+    command = obs[:, [rock.OBS_INDEX["command_x"], rock.OBS_INDEX["command_y"]]]          # (B, 2)
+    return (1.0 - (1.0 - full_stick) * rock.gait(command)).astype(np.float32)
+
+
 class Recipe(train.Extension):
     """The teacher recipe as a train.Extension."""
 
@@ -130,7 +141,9 @@ class Recipe(train.Extension):
         if c.imitation_coef:
             teacher = torch.as_tensor(projection_actions(batch["obs"].numpy(), c.teacher_ramp_rad))
             squared = ((mean.clamp(-1, 1) - teacher) ** 2).squeeze(-1)                     # (B,)
-            loss = loss + imitation_weight(c, iteration, iterations) * squared.mean()
+            per_sample = torch.as_tensor(stick_weights(batch["obs"].numpy(),
+                                                       c.imitation_full_stick))            # (B,)
+            loss = loss + imitation_weight(c, iteration, iterations) * (squared * per_sample).mean()
         if iteration < c.critic_warmup_iterations:  # the critic alone; the actor keeps its cloning
             return self.value_coef * ((value - batch["returns"]) ** 2).mean(), False
         return loss, True

@@ -229,6 +229,44 @@ def unit_command(direction) -> np.ndarray:
     return d / norm
 
 
+STICK_DEAD_ZONE = 0.1
+"""A stick deflected less than this is centred: the robot coasts (action 0)."""
+STICK_PRECISE = 0.5
+"""The precise gait's deflection: the course kept as the projection controller keeps it. From the
+dead zone up to here the command's length is this."""
+STICK_FULL = 1.0
+"""The fast gait's deflection: the authors' task, speed along the command."""
+
+
+def stick_command(vector):
+    """The command (paper Table 1, scale 1) a stick vector gives the policy: the stick's direction
+    with its length (the deflection, 0-1) clipped to [STICK_PRECISE, STICK_FULL]; None inside
+    the dead zone (coast)."""
+    v = np.asarray(vector, dtype=float).reshape(-1)
+    if v.shape != (2,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"stick {vector!r} must be a finite 2-vector")
+    deflection = float(np.hypot(*v))
+    if deflection > STICK_FULL + 1e-6:
+        raise ValueError(f"stick {vector!r} has length {deflection:.4g}; it must be in [0, "
+                         f"{STICK_FULL}] (the deflection)")
+    if deflection < STICK_DEAD_ZONE:
+        return None
+    return v / deflection * min(max(deflection, STICK_PRECISE), STICK_FULL)
+
+
+def stick(direction, deflection=STICK_FULL) -> np.ndarray:
+    """The stick vector deflection x the unit vector of direction (any non-zero 2-vector)."""
+    if not 0.0 <= deflection <= STICK_FULL:
+        raise ValueError(f"deflection={deflection!r} must be in [0, {STICK_FULL}]")
+    return deflection * unit_command(direction)
+
+
+def gait(command) -> np.ndarray:
+    """Where a command (N, 2) or (2,) is between the gaits: 0 at STICK_PRECISE, 1 at STICK_FULL."""
+    length = np.linalg.norm(np.asarray(command, dtype=float), axis=-1)
+    return np.clip((length - STICK_PRECISE) / (STICK_FULL - STICK_PRECISE), 0.0, 1.0)
+
+
 def quat_from_matrix(rotation) -> list:
     r = rotation
     w = math.sqrt(max(0.0, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
@@ -314,7 +352,11 @@ class ProjectionController:
         self.previous_error = None
 
     def __call__(self, obs) -> np.ndarray:
-        error = float(projection_error(np.asarray(obs, dtype=float))[0])
+        obs = np.asarray(obs, dtype=float).reshape(-1)
+        if obs.shape != (OBS_SIZE,):
+            raise ValueError(f"observation of {obs.size} values; the controller takes {OBS_SIZE} "
+                             "(rock.OBS_SPEC x OBS_HISTORY)")
+        error = float(projection_error(obs)[0])
         rate = 0.0 if self.previous_error is None \
             else math.remainder(error - self.previous_error, 2 * math.pi) / self.dt
         self.previous_error = error

@@ -26,7 +26,8 @@ from robot import (ACTION_SCALE_RAD_S, DRIFT_TIME_S, OBS_HISTORY, OBS_INDEX,  # 
                    OBS_SCALES, OBS_SIZE, OBS_SPEC, REWARD_WEIGHTS, JumpManeuver,
                    ProjectionController, RockParams, motor_torque, observation_frame,
                    projection_angle, projection_error, quat_from_matrix, reward_terms,
-                   reward_weights, rotation_matrix, unit_command, volts_torque)
+                   reward_weights, rotation_matrix, unit_command, volts_torque, STICK_DEAD_ZONE,
+                   STICK_FULL, STICK_PRECISE, gait, stick, stick_command)
 
 
 @dataclass
@@ -52,6 +53,9 @@ class TaskConfig:
     coast_steps: int = 100
     """Of every coast_period steps, the first coast_steps force the action to 0; 0: off."""
     coast_period: int = 400
+    stick: tuple = (1.0, 1.0)
+    """Range of the stick's deflection, drawn (uniform) with each new random direction: (1, 1) is
+    full stick, the authors' task; (STICK_PRECISE, 1) trains both gaits."""
     coast_random_phase: bool = True
     """Each episode starts at a random point of the coasting period, so parallel robots coast at
     different times and every rollout mixes coasting and acting; False: each starts coasting."""
@@ -76,7 +80,8 @@ class TaskConfig:
             raise ValueError(f"reward_weights has {sorted(self.reward_weights)}; it needs exactly "
                              f"{sorted(REWARD_WEIGHTS)}")
         for name, (low, high) in (("command_period_s", (0.012, 1e5)),
-                                  ("terrain_height_m", (0.0, 1.0))):
+                                  ("terrain_height_m", (0.0, 1.0)),
+                                  ("stick", (STICK_PRECISE, STICK_FULL))):
             value = getattr(self, name)
             if value is not None and not (len(value) == 2 and low <= value[0] <= value[1] <= high):
                 raise ValueError(f"TaskConfig.{name} = {value!r} must be (low, high) with "
@@ -228,13 +233,16 @@ class RockEnv(gymnasium.Env):
         return position, quat_from_matrix(rotation)
 
     def reset(self, *, seed=None, options=None):
+        if self._closed:
+            raise RuntimeError("RockEnv.reset() after close(): make a new RockEnv")
         super().reset(seed=seed)
         options = dict(options or {})
         allowed = {"command", "position", "motor_angle", "yaw"}
         if set(options) - allowed:
             raise ValueError(f"unknown reset options {sorted(set(options) - allowed)}; "
                              f"allowed: {sorted(allowed)}")
-        command = unit_command(options["command"]) if "command" in options else None
+        _check_reset_options(options)
+        stick_given = stick_command(options["command"]) if "command" in options else None
         rng, cid = self.np_random, self.client
         if self.ground is None or self.task.terrain == "rough":
             self._build_ground()
@@ -245,15 +253,20 @@ class RockEnv(gymnasium.Env):
         p.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
         motor_angle = options.get("motor_angle", rng.uniform(-np.pi, np.pi))
         p.resetJointState(self.robot, 0, float(motor_angle), 0.0, physicsClientId=cid)
-        if command is None:
+        self.deflection, self.centred = 1.0, "command" in options and stick_given is None
+        if "command" not in options:
             angle = rng.uniform(-np.pi, np.pi)
-            command = np.array([np.cos(angle), np.sin(angle)])
-        self.command = command
+            self.direction = np.array([np.cos(angle), np.sin(angle)])
+        elif self.centred:                                  # a centred stick: coast, facing +x
+            self.direction = np.array([1.0, 0.0])
+        else:
+            self.deflection = float(np.hypot(*stick_given))
+            self.direction = stick_given / self.deflection
         self.steps = 0
         self.next_command_step = self._command_interval(rng)
         self.waypoint = self.tape = None
         if self.task.command_mode == "tape" and "command" not in options:
-            self.tape = np.asarray(position[:2]), self.command
+            self.tape = np.asarray(position[:2]), self.direction
         if self.task.command_mode == "waypoints" and "command" not in options:
             self._next_waypoint(np.asarray(position[:2]), rng)
             self.next_command_step = None
@@ -262,9 +275,21 @@ class RockEnv(gymnasium.Env):
         self.coast_phase = 0                    # drawn last: the draws above stay as they were
         if self.task.coast_steps and self.task.coast_random_phase:
             self.coast_phase = int(rng.integers(self.task.coast_period))
+        if "command" not in options:
+            self._draw_deflection(rng)
         self._state = self.state()
         self.history = [self._frame(self._state, rotation_matrix(self._state.quat))] * OBS_HISTORY
-        return self._observation(), self._info({}, self.command)
+        return self._observation(), self._info({}, self.direction, self.deflection)
+
+    @property
+    def command(self) -> np.ndarray:
+        """The command the policy sees (paper Table 1): the direction x the stick's deflection."""
+        return self.deflection * self.direction
+
+    def _draw_deflection(self, rng):
+        """A new deflection from TaskConfig.stick with a new direction (a fixed one: no draw)."""
+        low, high = self.task.stick
+        self.deflection = float(rng.uniform(low, high)) if low < high else float(low)
 
     def _command_interval(self, rng):
         if self.task.command_period_s is None:
@@ -282,7 +307,7 @@ class RockEnv(gymnasium.Env):
             target = position_xy + distance * np.array([np.cos(angle), np.sin(angle)])
             if np.all(np.abs(target) <= limit):
                 self.waypoint = target
-                self.command = unit_command(target - position_xy)
+                self.direction = unit_command(target - position_xy)
                 return
         raise ValueError(f"no waypoint {self.task.waypoint_distance_m} m from "
                          f"{position_xy.round(2)} "
@@ -295,10 +320,11 @@ class RockEnv(gymnasium.Env):
         on the tape, in waypoint mode the waypoint (the next one once within reach)."""
         if self.next_command_step is not None and self.steps >= self.next_command_step:
             angle = self.np_random.uniform(-np.pi, np.pi)
-            self.command = np.array([np.cos(angle), np.sin(angle)])
+            self.direction = np.array([np.cos(angle), np.sin(angle)])
             self.next_command_step = self._command_interval(self.np_random)
+            self._draw_deflection(self.np_random)
             if self.tape is not None:
-                self.tape = np.array(self._state.position[:2]), self.command
+                self.tape = np.array(self._state.position[:2]), self.direction
         if self.tape is None and self.waypoint is None:
             return
         position = p.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)[0]
@@ -306,15 +332,21 @@ class RockEnv(gymnasium.Env):
         if self.tape is not None:
             start, along = self.tape
             ahead = (position_xy - start) @ along + self.task.tape_lookahead_m
-            self.command = unit_command(start + ahead * along - position_xy)
+            self.direction = unit_command(start + ahead * along - position_xy)
         elif np.linalg.norm(self.waypoint - position_xy) < self.task.waypoint_radius_m:
             self._next_waypoint(position_xy, self.np_random)
         else:
-            self.command = unit_command(self.waypoint - position_xy)
+            self.direction = unit_command(self.waypoint - position_xy)
 
-    def set_command(self, direction):
-        """The operator's joystick: a new commanded rolling direction (any non-zero 2-vector)."""
-        self.command = unit_command(direction)
+    def set_command(self, vector):
+        """The operator's stick (rock.stick(direction, deflection)): a direction and a deflection
+        0-1. Inside STICK_DEAD_ZONE the robot coasts; from there to STICK_PRECISE it takes the
+        precise gait; from STICK_PRECISE to STICK_FULL the policy blends towards the fast gait."""
+        command = stick_command(vector)
+        self.centred = command is None
+        if command is not None:
+            self.deflection = float(np.hypot(*command))
+            self.direction = command / self.deflection
 
     def state(self) -> State:
         """The simulator's state now (see State)."""
@@ -333,28 +365,31 @@ class RockEnv(gymnasium.Env):
     def _observation(self):
         return np.concatenate(self.history).astype(np.float32)
 
-    def _info(self, terms, command, coasting=False):
-        """command: the one the step's action saw (its reward's); coasting: the action was forced
-        to 0, so the policy's sample had no effect."""
+    def _info(self, terms, direction, deflection, coasting=False):
+        """direction and deflection: the command the step's action saw (its reward's); coasting:
+        the action was forced to 0 (the coasting schedule or a centred stick), so the policy's
+        sample had no effect."""
         s = self._state
-        return {"reward_terms": terms, "command": command.copy(), "position": np.array(s.position),
+        return {"reward_terms": terms, "command": direction.copy(), "deflection": deflection,
+                "position": np.array(s.position),
                 "velocity": np.array(s.linear), "motor_angle": s.motor_angle, "gain": self.gain,
                 "coasting": coasting}
 
     def step(self, action):
         """Actuation, the operator's new command, then the observation, the reward against the
         command the action saw, and termination."""
-        if self._state is None:
-            raise RuntimeError("RockEnv.step() before reset(): call reset() first")
+        if self._closed or self._state is None:
+            raise RuntimeError("RockEnv.step() after close() or before reset(): reset() first "
+                               "(after close(), on a new RockEnv)")
         action = np.asarray(action, dtype=float).reshape(-1)
         if action.shape != (1,) or not np.all(np.isfinite(action)):
             raise ValueError(f"action {action!r} must be one finite value in [-1, 1]")
-        coasting = bool(self.task.coast_steps and (self.steps + self.coast_phase)
-                        % self.task.coast_period < self.task.coast_steps)
+        coasting = self.centred or bool(self.task.coast_steps and (self.steps + self.coast_phase)
+                                        % self.task.coast_period < self.task.coast_steps)
         a = 0.0 if coasting else float(np.clip(action[0], -1.0, 1.0))  # coasting: as the authors
         self._actuate(a)                                                # trained
         self.steps += 1
-        seen, seen_tape = self.command, self.tape
+        seen, seen_deflection, seen_tape = self.direction, self.deflection, self.tape
         self._update_command()
         previous_action, previous_motor_velocity = self.last_action, self.last_motor_velocity
         self.last_action = a
@@ -363,7 +398,7 @@ class RockEnv(gymnasium.Env):
         truncated = self._truncated()
         reason = self._terminated(state)
         if reason:
-            info = self._info({}, seen, coasting)
+            info = self._info({}, seen, seen_deflection, coasting)
             info["reason"] = reason
             self.history = [np.zeros(len(OBS_SPEC))] * OBS_HISTORY
             return self._observation(), 0.0, True, False, info
@@ -374,7 +409,7 @@ class RockEnv(gymnasium.Env):
         if self.render_mode == "human":
             p.resetDebugVisualizerCamera(0.6, 0, -35, state.position, physicsClientId=self.client)
         return (self._observation(), float(sum(terms.values())), False, truncated,
-                self._info(terms, seen, coasting))
+                self._info(terms, seen, seen_deflection, coasting))
 
     def _actuate(self, a):
         """One control period of the motor at target velocity a x ACTION_SCALE_RAD_S."""
@@ -466,6 +501,19 @@ class RockEnv(gymnasium.Env):
         if not self._closed:
             p.disconnect(physicsClientId=self.client)
             self._closed = True
+
+
+def _check_reset_options(options):
+    """reset's position (finite x, y), yaw and motor_angle (finite radians); the command is the
+    stick's (stick_command checks it)."""
+    if "position" in options:
+        xy = np.asarray(options["position"], dtype=float).reshape(-1)
+        if xy.shape != (2,) or not np.all(np.isfinite(xy)):
+            raise ValueError(f"reset position {options['position']!r} must be a finite (x, y) "
+                             "in metres")
+    for name in ("yaw", "motor_angle"):
+        if name in options and not math.isfinite(float(options[name])):
+            raise ValueError(f"reset {name}={options[name]!r} must be a finite angle in radians")
 
 
 def episode_steps(task: TaskConfig, params: RockParams) -> int:

@@ -44,6 +44,9 @@ class TrainConfig:
     "tape": the rectangle's two operators on random courses), given to the robots in turn."""
     coast: bool = True
     """Force the action to 0 for 100 of every 400 steps, as the authors trained."""
+    gaits: bool = False
+    """Both gaits: each new command's stick deflection drawn from rock.STICK_PRECISE to 1 (the
+    command's length); False: full stick, the authors' task."""
     randomize: bool = True
     """Domain randomisation (friction, masses, centres of mass, velocity-loop gain)."""
     reward: str = ""
@@ -176,7 +179,9 @@ def robot_specs(config: TrainConfig, seed_offset: int = 0) -> list:
     terrains, modes = config.terrains.split(","), config.command_modes.split(",")
     return [({"terrain": terrains[i % len(terrains)], "command_mode": modes[i % len(modes)],
               "randomize": config.randomize, "reward_weights": robot.reward_weights(config.reward),
-              **({} if config.coast else {"coast_steps": 0})}, config.seed + 1000 * i + seed_offset)
+              **({} if config.coast else {"coast_steps": 0}),
+              **({"stick": (robot.STICK_PRECISE, robot.STICK_FULL)} if config.gaits else {})},
+             config.seed + 1000 * i + seed_offset)
             for i in range(config.num_envs)]
 
 

@@ -29,9 +29,10 @@ iteration on a resume), so no robot of any run here starts from a seed this high
 
 def evaluate_tracking(controller, episodes: int = 10, seed: int = HELD_OUT_SEED,
                       terrain: str = "rough", randomize: bool = True, settle_s: float = 1.0,
-                      episode_s: float = 10.0, params: rock.RockParams | None = None) -> dict:
-    """The held-out score: episodes of random commands (resampled every 3-5 s), no forced
-    coasting.
+                      episode_s: float = 10.0, params: rock.RockParams | None = None,
+                      stick: float = rock.STICK_FULL) -> dict:
+    """The held-out score: episodes of random commands (resampled every 3-5 s) at the stick's
+    deflection stick (from rock.STICK_PRECISE to 1), no forced coasting.
 
     After settle_s following each new command: mean velocity along the command (m/s), mean absolute
     heading error of the velocity (deg, over samples faster than 2 cm/s), and the fraction of
@@ -40,7 +41,7 @@ def evaluate_tracking(controller, episodes: int = 10, seed: int = HELD_OUT_SEED,
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ValueError(f"episodes={episodes!r} must be an integer >= 1")
     env = rock.RockEnv(params=params, terrain=terrain, randomize=randomize, coast_steps=0,
-                  episode_s=episode_s)
+                       episode_s=episode_s, stick=(stick, stick))
     along, heading, within, moving, per_episode, per_episode_heading = [], [], [], [], [], []
     try:
         for episode in range(episodes):
@@ -89,11 +90,12 @@ def evaluate_tracking(controller, episodes: int = 10, seed: int = HELD_OUT_SEED,
     }
 
 
-def rectangle_summary(controller, seeds, terrain="flat", operator="tape") -> dict:
+def rectangle_summary(controller, seeds, terrain="flat", operator="tape",
+                      stick=rock.STICK_FULL) -> dict:
     """Laps on the given seeds: completed, mean time of the completed ones, mean cross-track RMS
     (the whole lap and the straights alone), and the runs."""
-    runs = [rectangle.run(controller, terrain=terrain, seed=s, plot=False, operator=operator)
-            for s in seeds]
+    runs = [rectangle.run(controller, terrain=terrain, seed=s, plot=False, operator=operator,
+                          stick=stick) for s in seeds]
     for r in runs:
         r.pop("path"), r.pop("cross_track_m")
     done = [r for r in runs if r["completed"]]
@@ -106,13 +108,15 @@ def rectangle_summary(controller, seeds, terrain="flat", operator="tape") -> dic
             "runs": runs}
 
 
-def evaluate(name, make_controller, episodes, seeds, first_seed=HELD_OUT_SEED) -> tuple:
-    """One controller's tracking score and rectangle laps with both operators; make_controller()
-    builds it (in a worker process)."""
+def evaluate(name, make_controller, episodes, seeds, first_seed=HELD_OUT_SEED,
+             stick=rock.STICK_FULL) -> tuple:
+    """One controller's tracking score and rectangle laps with both operators at the stick's
+    deflection stick; make_controller() builds it (in a worker process)."""
     controller = make_controller()
     score = evaluate_tracking(controller, episodes=episodes, seed=first_seed, terrain="rough",
-                              randomize=True)
-    laps = {op: rectangle_summary(controller, seeds, operator=op) for op in ("tape", "corners")}
+                              randomize=True, stick=stick)
+    laps = {op: rectangle_summary(controller, seeds, operator=op, stick=stick)
+            for op in ("tape", "corners")}
     return name, {**score, "rectangle": laps}
 
 
@@ -144,19 +148,25 @@ def shipped_controllers(checkpoint=None) -> dict:
 
 
 def run(controllers=None, episodes=20, seeds=range(5), jobs=1,
-        first_seed=HELD_OUT_SEED) -> dict:
+        first_seed=HELD_OUT_SEED, stick=rock.STICK_FULL) -> dict:
     """controllers: name -> a function that builds the controller (picklable, for jobs > 1
     processes).
-    Tracking episodes use seeds first_seed .. first_seed + episodes - 1; the rectangle, seeds."""
+    Tracking episodes use seeds first_seed .. first_seed + episodes - 1; the rectangle, seeds;
+    both at the stick's deflection stick."""
+    if not rock.STICK_PRECISE <= stick <= rock.STICK_FULL:
+        raise ValueError(f"stick={stick!r} must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}] "
+                         "(below STICK_PRECISE the command is the precise stick's)")
     controllers = controllers or shipped_controllers()
     seeds = list(seeds)
-    tasks = [(name, make, episodes, seeds, first_seed) for name, make in controllers.items()]
+    tasks = [(name, make, episodes, seeds, first_seed, stick)
+             for name, make in controllers.items()]
     if jobs > 1:
         with multiprocessing.get_context("spawn").Pool(jobs) as pool:
             results = dict(pool.starmap(evaluate, tasks))
     else:
         results = dict(evaluate(*task) for task in tasks)
-    print(f"| controller | v.d rough+DR (m/s), {episodes} episodes from seed {first_seed} | "
+    print(f"stick {stick}\n| controller | v.d rough+DR (m/s), {episodes} episodes from seed "
+          f"{first_seed} | "
           "heading error (deg) | within 30 deg |\n|---|---|---|---|")
     for name, r in results.items():
         print(f"| {name} | {r['velocity_along_m_s']:.3f} +- "
@@ -207,11 +217,16 @@ if __name__ == "__main__":
         "--rectangle-seeds", type=int, default=5, help="rectangle runs per controller, seeds 0..N-1"
     )
     parser.add_argument("--seed", type=int, default=0, help="first rectangle seed (default 0)")
+    parser.add_argument("--stick", type=float, default=rock.STICK_FULL,
+                        help=f"the stick's deflection, {rock.STICK_PRECISE} (the precise gait) to "
+                        f"{rock.STICK_FULL} (default, the fast one)")
     args = parser.parse_args()
     if args.rectangle_seeds < 1:
         parser.error(f"--rectangle-seeds {args.rectangle_seeds}: must be at least 1")
     if args.episodes < 1:
         parser.error(f"--episodes {args.episodes}: must be at least 1")
+    if not rock.STICK_PRECISE <= args.stick <= rock.STICK_FULL:
+        parser.error(f"--stick {args.stick}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
     if args.checkpoint and not os.path.exists(args.checkpoint):
         parser.error(f"checkpoint {args.checkpoint} does not exist")
     chosen = shipped_controllers(args.checkpoint)
@@ -226,4 +241,5 @@ if __name__ == "__main__":
         seeds=range(args.seed, args.seed + args.rectangle_seeds),
         jobs=args.jobs,
         first_seed=args.first_seed,
+        stick=args.stick,
     )

@@ -96,18 +96,23 @@ def make_controller(controller):
 
 
 def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s=300.0,
-        out_dir=None, randomize=False, operator="tape", lookahead_m=LOOKAHEAD_M) -> dict:
-    """One lap. Returns its figures, the path (N, 2), the cross-track error along it and (plot) the
-    figure and its file."""
+        out_dir=None, randomize=False, operator="tape", lookahead_m=LOOKAHEAD_M,
+        stick=rock.STICK_FULL) -> dict:
+    """One lap, the operator's stick at deflection stick (rock.STICK_PRECISE: the precise gait).
+    Returns its figures, the path (N, 2), the cross-track error along it and (plot) the figure and
+    its file."""
     if operator not in ("tape", "corners"):
         raise ValueError(f"operator={operator!r} must be 'tape' or 'corners'")
+    if not rock.STICK_DEAD_ZONE <= stick <= rock.STICK_FULL:
+        raise ValueError(f"stick={stick!r} must be in [{rock.STICK_DEAD_ZONE}, {rock.STICK_FULL}] "
+                         "(below the dead zone the robot coasts and never laps)")
     name = controller if isinstance(controller, str) else type(controller).__name__
     controller = make_controller(controller)
     env = rock.RockEnv(terrain=terrain, randomize=randomize, coast_steps=0, command_period_s=None,
                        max_lean_deg=0.0, episode_s=time_limit_s)
     try:
         obs, info = env.reset(seed=seed, options={"position": CORNERS[0], "yaw": 0.0,
-                                                  "command": (1.0, 0.0)})
+                                                  "command": (stick, 0.0)})
         if hasattr(controller, "reset"):
             controller.reset()
         target, progress, path, completed = 1, 0.0, [info["position"][:2]], False
@@ -124,7 +129,7 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
                 aim = CORNERS[target % 4]
             if completed:
                 break
-            env.set_command(aim - position)
+            env.set_command(rock.stick(aim - position, stick))
             obs, _, terminated, truncated, info = env.step(controller(obs))
             path.append(info["position"][:2])
             if terminated:
@@ -136,7 +141,8 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
     passed = int(np.searchsorted(EDGE_START_M[1:], progress, side="right"))   # corners passed
     reached = passed if operator == "tape" else target - 1
     result = lap_figures(path, completed, time_s, reached,
-                         {"controller": name, "terrain": terrain, "operator": operator})
+                         {"controller": name, "terrain": terrain, "operator": operator,
+                          "stick": stick})
     print({k: v for k, v in result.items() if k not in ("path", "cross_track_m")})
     if plot:
         import matplotlib.pyplot as plt
@@ -169,7 +175,10 @@ if __name__ == "__main__":
     parser.add_argument("--operator", default="tape", choices=["tape", "corners"])
     parser.add_argument("--lookahead", type=float, default=LOOKAHEAD_M,
                         help=f"the tape operator's lookahead, m (default {LOOKAHEAD_M})")
+    parser.add_argument("--stick", type=float, default=rock.STICK_FULL,
+                        help=f"the stick's deflection: {rock.STICK_PRECISE} the precise gait, "
+                        f"{rock.STICK_FULL} (default) the fast one")
     args = parser.parse_args()
     examples.script_backend()
     run(args.controller, args.terrain, seed=args.seed, operator=args.operator,
-        lookahead_m=args.lookahead, out_dir=examples.DOCS if args.docs else args.out_dir)
+        lookahead_m=args.lookahead, stick=args.stick, out_dir=examples.DOCS if args.docs else args.out_dir)

@@ -23,16 +23,17 @@ from examples import compare
 
 def study_table(rows) -> str:
     """The markdown table of a study: one row per training seed."""
-    lines = ["| seed | steps | wall (min) | v.d policy / projection (m/s) | paired v.d (m/s) | "
-             "paired heading (deg) | rectangle, tape: done, time (s), cross-track (m) | rectangle, "
-             "corners: done, time (s), cross-track (m) |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| seed | stick | steps | wall (min) | v.d policy / projection (m/s) | paired v.d "
+             "(m/s) | paired heading (deg) | rectangle, tape: done, time (s), cross-track (m) | "
+             "rectangle, corners: done, time (s), cross-track (m) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         (dv, sv), (dh, sh) = r["paired_velocity"], r["paired_heading"]
         laps = [f"{c['completed']}, {c['mean_time_s']}, {c['mean_cross_track_rms_m']} / "
                 f"{p['completed']}, {p['mean_time_s']}, {p['mean_cross_track_rms_m']}"
                 for c, p in ((r["policy_laps"][op], r["projection_laps"][op])
                              for op in ("tape", "corners"))]
-        lines.append(f"| {r['seed']} | {r['steps']} | {r['elapsed_s'] / 60:.1f} | "
+        lines.append(f"| {r['seed']} | {r['stick']} | {r['steps']} | {r['elapsed_s'] / 60:.1f} | "
                      f"{r['policy_velocity']:.3f} / {r['projection_velocity']:.3f} | "
                      f"{dv:+.4f} +- {sv:.4f} | {dh:+.2f} +- {sh:.2f} | {laps[0]} | {laps[1]} |")
     lines.append("(rectangle cells: the policy / the projection controller)")
@@ -41,8 +42,9 @@ def study_table(rows) -> str:
 
 def run(train_args=(), seeds=range(5), use_recipe=False, episodes=400,
         first_seed=compare.HELD_OUT_SEED, rectangle_seeds=range(5), out_dir="runs/seed_study",
-        jobs=2) -> dict:
-    """Trains and scores each seed; returns the rows and the table (also written to table.md)."""
+        jobs=2, sticks=(rock.STICK_FULL,)) -> dict:
+    """Trains each seed and scores it at each stick deflection; returns the rows and the table
+    (also written to table.md)."""
     import recipe
     rows = []
     os.makedirs(out_dir, exist_ok=True)
@@ -60,16 +62,18 @@ def run(train_args=(), seeds=range(5), use_recipe=False, episodes=400,
         state = agent.load_checkpoint(checkpoint)
         controllers = {"projection": rock.ProjectionController,
                        "policy": functools.partial(agent.load_policy, checkpoint)}
-        results = compare.run(controllers, episodes=episodes, seeds=rectangle_seeds, jobs=jobs,
-                              first_seed=first_seed)
-        paired = compare.paired_difference(results, "policy")
-        rows.append({"seed": seed, "steps": state["steps"], "elapsed_s": state["elapsed_s"],
-                     "policy_velocity": results["policy"]["velocity_along_m_s"],
-                     "projection_velocity": results["projection"]["velocity_along_m_s"],
-                     "paired_velocity": paired["velocity_along_m_s"],
-                     "paired_heading": paired["heading_error_deg"],
-                     "policy_laps": results["policy"]["rectangle"],
-                     "projection_laps": results["projection"]["rectangle"]})
+        for stick in sticks:
+            results = compare.run(controllers, episodes=episodes, seeds=rectangle_seeds,
+                                  jobs=jobs, first_seed=first_seed, stick=stick)
+            paired = compare.paired_difference(results, "policy")
+            rows.append({"seed": seed, "stick": stick, "steps": state["steps"],
+                         "elapsed_s": state["elapsed_s"],
+                         "policy_velocity": results["policy"]["velocity_along_m_s"],
+                         "projection_velocity": results["projection"]["velocity_along_m_s"],
+                         "paired_velocity": paired["velocity_along_m_s"],
+                         "paired_heading": paired["heading_error_deg"],
+                         "policy_laps": results["policy"]["rectangle"],
+                         "projection_laps": results["projection"]["rectangle"]})
         table = study_table(rows)
         with open(os.path.join(out_dir, "table.md"), "w") as f:      # after every seed: progress
             f.write(table + "\n")
@@ -96,9 +100,19 @@ if __name__ == "__main__":
     parser.add_argument("--first-seed", type=int, default=compare.HELD_OUT_SEED,
                         help=f"first held-out episode (default {compare.HELD_OUT_SEED})")
     parser.add_argument("--out-dir", default="runs/seed_study")
+    parser.add_argument("--stick", default=str(rock.STICK_FULL),
+                        help="comma-separated stick deflections to score each seed at, from "
+                        f"{rock.STICK_PRECISE} to {rock.STICK_FULL} (default {rock.STICK_FULL})")
     parser.add_argument("train_args", nargs=argparse.REMAINDER, help="-- then the training flags")
     args = parser.parse_args()
+    try:
+        sticks = tuple(float(s) for s in args.stick.split(","))
+    except ValueError:
+        parser.error(f"--stick {args.stick!r}: comma-separated numbers")
+    for s in sticks:
+        if not rock.STICK_PRECISE <= s <= rock.STICK_FULL:
+            parser.error(f"--stick {s}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
     flags = args.train_args[1:] if args.train_args[:1] == ["--"] else args.train_args
     os.makedirs(args.out_dir, exist_ok=True)
     run(flags, range(args.seed, args.seed + args.seeds), args.recipe, args.episodes,
-        args.first_seed, out_dir=args.out_dir)
+        args.first_seed, out_dir=args.out_dir, sticks=sticks)

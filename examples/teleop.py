@@ -1,8 +1,11 @@
 """Drive ROCK yourself in the PyBullet GUI, as the operator did with the joystick (needs a display).
 
-    python examples/teleop.py     # arrows: direction | p: projection <-> policy | j: jump | r | q
+    python examples/teleop.py     # arrows: direction | f: full <-> precise stick | c: centre
+                                  # (coast) | p: projection <-> policy | j: jump | r | q
 
-The camera follows the robot; the green line is the commanded direction.
+The stick starts at rock.STICK_PRECISE (the precise gait); f toggles full stick (the fast gait),
+c centres it (the robot coasts until an arrow is pressed). The camera follows the robot; the green
+line is the command the policy sees (its length the deflection).
 """
 
 import time
@@ -22,6 +25,21 @@ ARROWS = {
 }
 
 
+def stick_from_keys(keys: dict, direction, deflection) -> tuple:
+    """(direction, deflection) after this frame's keys: arrows set the direction, f toggles the
+    deflection between STICK_PRECISE and STICK_FULL, c centres the stick (deflection 0) and an
+    arrow brings it back to the precise gait."""
+    triggered = {k for k, state in keys.items() if state & p.KEY_WAS_TRIGGERED}
+    held = direction_from_keys(keys, None)
+    if ord("f") in triggered:
+        deflection = rock.STICK_PRECISE if deflection == rock.STICK_FULL else rock.STICK_FULL
+    if ord("c") in triggered:
+        deflection = 0.0
+    elif held is not None and deflection == 0.0:
+        deflection = rock.STICK_PRECISE
+    return (direction if held is None else held), deflection
+
+
 def direction_from_keys(keys: dict, current) -> np.ndarray:
     """The arrows held down, added up (two give a diagonal); none held, or opposite ones, keep
     the current one."""
@@ -30,7 +48,9 @@ def direction_from_keys(keys: dict, current) -> np.ndarray:
         if keys.get(key, 0) & p.KEY_IS_DOWN:
             total += vector
     norm = np.linalg.norm(total)
-    return total / norm if norm > 0 else np.asarray(current, dtype=float)
+    if norm > 0:
+        return total / norm
+    return None if current is None else np.asarray(current, dtype=float)
 
 
 def load_controllers() -> dict:
@@ -58,7 +78,8 @@ def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
     names = list(controllers)
     active = 0
     jump = rock.JumpManeuver()
-    obs, info = env.reset(seed=seed, options={"yaw": 0.0, "command": (1.0, 0.0)})
+    direction, deflection = np.array([1.0, 0.0]), rock.STICK_PRECISE
+    obs, info = env.reset(seed=seed, options={"yaw": 0.0, "command": deflection * direction})
     line, path = -1, [info["position"][:2]]
     print(__doc__)
     try:
@@ -71,7 +92,8 @@ def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
             if ord("q") in triggered:
                 break
             if ord("r") in triggered:
-                obs, info = env.reset(options={"yaw": 0.0, "command": (1.0, 0.0)})
+                direction, deflection = np.array([1.0, 0.0]), rock.STICK_PRECISE
+                obs, info = env.reset(options={"yaw": 0.0, "command": deflection * direction})
             if ord("p") in triggered:
                 active = (active + 1) % len(names)
                 print("controller:", names[active])
@@ -79,7 +101,8 @@ def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
                 env.apply_volts(
                     jump.volts, steps=int(round(jump.spin_s / env.params.control_period_s))
                 )
-            env.set_command(direction_from_keys(keys, env.command))
+            direction, deflection = stick_from_keys(keys, direction, deflection)
+            env.set_command(deflection * direction)
             controller = controllers[names[active]]
             obs, _, terminated, _, info = env.step(controller(obs))
             if terminated:
@@ -87,7 +110,8 @@ def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
                 obs, info = env.reset()
             position = info["position"]
             path.append(position[:2])
-            tip = position + 0.4 * np.array([*env.command, 0.0])
+            shown = np.zeros(2) if env.centred else env.command
+            tip = position + 0.4 * np.array([*shown, 0.0])
             line = p.addUserDebugLine(position, tip, [0, 0.8, 0], 3, replaceItemUniqueId=line,
                                       physicsClientId=env.client)
             if render_mode == "human":                       # real time for the person at the keys

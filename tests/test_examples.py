@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 import pybullet as p
 
+import rock
+
 
 
 def test_jump_leaves_the_ground_long_and_high_enough(tmp_path):
@@ -38,6 +40,19 @@ def test_smoke_shell_sweep(tmp_path, monkeypatch):
     monkeypatch.setattr(shell_sweep, "SHELLS", shell_sweep.SHELLS[:1] + shell_sweep.SHELLS[4:5])
     rows = shell_sweep.run(plot=True, seeds=[0], episodes=1, out_dir=str(tmp_path))
     assert [r["shell"] for r in rows[:2]] == ["sphere", "15%"] and os.path.exists(rows[-1]["plot"])
+
+
+def test_teleop_keys_to_the_stick():
+    from examples import teleop
+    down, hit = p.KEY_IS_DOWN, p.KEY_WAS_TRIGGERED
+    direction, deflection = teleop.stick_from_keys({ord("f"): hit}, (1, 0), rock.STICK_PRECISE)
+    assert deflection == rock.STICK_FULL and np.allclose(direction, (1, 0))   # f: full stick
+    _, deflection = teleop.stick_from_keys({ord("f"): hit}, (1, 0), rock.STICK_FULL)
+    assert deflection == rock.STICK_PRECISE                                   # f again: precise
+    _, deflection = teleop.stick_from_keys({ord("c"): hit}, (1, 0), rock.STICK_FULL)
+    assert deflection == 0.0                                                  # c: centred, coast
+    direction, deflection = teleop.stick_from_keys({p.B3G_UP_ARROW: down}, (1, 0), 0.0)
+    assert deflection == rock.STICK_PRECISE and np.allclose(direction, (0, 1))  # an arrow: back
 
 
 def test_teleop_keys_to_direction():

@@ -199,15 +199,23 @@ def test_bad_inputs_raise():
     for action in ([float("nan")], [float("inf")], [0.1, 0.2]):
         with pytest.raises(ValueError, match="action"):
             env.step(action)
-    with pytest.raises(ValueError, match="non-zero"):
-        env.set_command((0.0, 0.0))
-    with pytest.raises(ValueError, match="non-zero"):
-        env.reset(options={"command": (0, 0)})
-    with pytest.raises(ValueError, match="unknown reset options"):
-        env.reset(options={"speed": 1})
+    for bad, message in (((1.0, 0.5), r"length 1.118; it must be in \[0, 1.0\]"),
+                         ((float("nan"), 0.0), "finite 2-vector"), ((1.0,), "finite 2-vector")):
+        with pytest.raises(ValueError, match=message):
+            env.set_command(bad)
+        with pytest.raises(ValueError, match=message):
+            env.reset(options={"command": bad})
+    for options, message in (({"position": (float("nan"), 0.0)}, "finite"),
+                             ({"yaw": float("inf")}, "yaw"), ({"speed": 1}, "unknown reset")):
+        with pytest.raises(ValueError, match=message):
+            env.reset(options=options)
+    with pytest.raises(ValueError, match="45"):
+        rock.ProjectionController()(np.zeros(44))
     env.step([0.0])  # still usable after the errors
     env.close()
     env.close()                                                           # twice is fine
+    with pytest.raises(RuntimeError, match="after close"):
+        env.step([0.0])
     with pytest.raises(ValueError, match="terrain"):
         rock.RockEnv(terrain="ice")
     with pytest.raises(ValueError, match="whole number"):
@@ -486,5 +494,37 @@ def test_each_episode_starts_at_a_random_point_of_the_coasting_period():
             assert flags == (pattern[start:] + pattern[:start]) * 2     # the same 3-in-5 rhythm
             starts.add(start)
         assert len(starts) >= 3                                         # not all in step
+    finally:
+        env.close()
+
+
+def test_the_stick_sets_direction_and_gait_and_a_centred_stick_coasts():
+    assert rock.stick_command((0.05, 0.0)) is None                            # the dead zone
+    assert np.allclose(rock.stick_command((0.0, 0.2)), (0.0, rock.STICK_PRECISE))  # precise gait
+    assert np.allclose(rock.stick_command((0.45, -0.6)), (0.45, -0.6))        # length 0.75 kept
+    assert np.allclose(rock.gait([[0.0, 0.5], [0.6, 0.45], [1.0, 0.0]]), [0.0, 0.5, 1.0])
+    env = rock.RockEnv(terrain="flat", coast_steps=0)
+    try:
+        obs, info = env.reset(seed=0, options={"command": rock.stick((0.0, 1.0), 0.75)})
+        assert np.allclose(obs[[rock.OBS_INDEX["command_x"], rock.OBS_INDEX["command_y"]]],
+                           (0.0, 0.75))                                         # the policy sees it
+        assert np.allclose(info["command"], (0.0, 1.0)) and info["deflection"] == 0.75
+        _, _, _, _, info = env.step([1.0])
+        assert not info["coasting"] and env.last_action == 1.0
+        env.set_command((0.0, 0.0))                                             # centred: coast
+        _, _, _, _, info = env.step([1.0])
+        assert info["coasting"] and env.last_action == 0.0
+        assert np.allclose(info["command"], (0.0, 1.0))                         # direction kept
+    finally:
+        env.close()
+
+
+def test_training_draws_the_deflection_with_each_new_command():
+    env = rock.RockEnv(terrain="flat", stick=(rock.STICK_PRECISE, rock.STICK_FULL),
+                       command_period_s=(0.012, 0.012))
+    try:
+        env.reset(seed=0)
+        seen = {env.step([0.0])[4]["deflection"] for _ in range(20)}
+        assert len(seen) >= 15 and all(0.5 <= s <= 1.0 for s in seen)      # a new one each step
     finally:
         env.close()
