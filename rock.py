@@ -315,28 +315,42 @@ class RockEnv(gymnasium.Env):
                          f"{attempts} tries; use shorter waypoint_distance_m or a larger terrain")
 
     def _update_command(self):
-        """The operator's command after a step: a new direction (and a new tape from the robot)
-        when the command period is up; in tape mode the point tape_lookahead_m beyond the robot's
-        on the tape, in waypoint mode the waypoint (the next one once within reach)."""
+        """The operator's command after a step: a new random direction when the command period is
+        up, then in tape mode the tape followed, in waypoint mode the waypoint."""
         if self.next_command_step is not None and self.steps >= self.next_command_step:
-            angle = self.np_random.uniform(-np.pi, np.pi)
-            self.direction = np.array([np.cos(angle), np.sin(angle)])
-            self.next_command_step = self._command_interval(self.np_random)
-            self._draw_deflection(self.np_random)
-            if self.tape is not None:
-                self.tape = np.array(self._state.position[:2]), self.direction
-        if self.tape is None and self.waypoint is None:
-            return
-        position = p.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)[0]
-        position_xy = np.asarray(position[:2])
+            self._new_direction()
         if self.tape is not None:
-            start, along = self.tape
-            ahead = (position_xy - start) @ along + self.task.tape_lookahead_m
-            self.direction = unit_command(start + ahead * along - position_xy)
-        elif np.linalg.norm(self.waypoint - position_xy) < self.task.waypoint_radius_m:
+            self._follow_tape(self._position_xy())
+        elif self.waypoint is not None:
+            self._follow_waypoint(self._position_xy())
+
+    def _new_direction(self):
+        """A random direction and deflection until the next command period (and in tape mode a
+        new tape laid from the robot along it)."""
+        angle = self.np_random.uniform(-np.pi, np.pi)
+        self.direction = np.array([np.cos(angle), np.sin(angle)])
+        self.next_command_step = self._command_interval(self.np_random)
+        self._draw_deflection(self.np_random)
+        if self.tape is not None:
+            self.tape = np.array(self._state.position[:2]), self.direction
+
+    def _follow_tape(self, position_xy):
+        """Towards the point tape_lookahead_m beyond the robot's on the tape."""
+        start, along = self.tape
+        ahead = (position_xy - start) @ along + self.task.tape_lookahead_m
+        self.direction = unit_command(start + ahead * along - position_xy)
+
+    def _follow_waypoint(self, position_xy):
+        """Towards the waypoint; within waypoint_radius_m of it, a new one and a new deflection."""
+        if np.linalg.norm(self.waypoint - position_xy) < self.task.waypoint_radius_m:
             self._next_waypoint(position_xy, self.np_random)
+            self._draw_deflection(self.np_random)
         else:
             self.direction = unit_command(self.waypoint - position_xy)
+
+    def _position_xy(self) -> np.ndarray:
+        position = p.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)[0]
+        return np.asarray(position[:2])
 
     def set_command(self, vector):
         """The operator's stick (rock.stick(direction, deflection)): a direction and a deflection

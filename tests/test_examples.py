@@ -86,6 +86,36 @@ def test_smoke_compare():
     assert other["per_episode_velocity_along_m_s"] != alone["per_episode_velocity_along_m_s"]
 
 
+@pytest.mark.slow
+def test_smoke_gaits(tmp_path):
+    import agent
+    from examples import gaits
+    result = gaits.run(agent.SHIPPED_POLICY, sticks=(0.5, 1.0), episodes=1, laps=1, jobs=2,
+                       out_dir=str(tmp_path))
+    names = [(p["name"], p["stick"]) for p in result["points"]]
+    assert names == [("policy", 0.5), ("policy", 1.0), ("projection", 1.0)]
+    assert os.path.exists(result["plot"]) and result["table"].count("\n| ") == 3
+    with pytest.raises(ValueError, match="stick 0.3"):
+        gaits.run(agent.SHIPPED_POLICY, sticks=(0.3,))
+
+
+def test_a_fixed_stick_meets_the_same_episodes_as_full_stick():
+    from examples import compare
+    # no deflection drawn: the same commands (directions) at any fixed stick, so stick settings
+    # pair episode by episode; the controller steers by direction alone
+    full, half = (rock.RockEnv(terrain="flat", stick=(s, s)) for s in (1.0, 0.5))
+    try:
+        for env in (full, half):
+            env.reset(seed=7)
+        for _ in range(600):
+            a, b = full.step([0.0])[4], half.step([0.0])[4]
+            assert np.array_equal(a["command"], b["command"]) and b["deflection"] == 0.5
+    finally:
+        full.close(), half.close()
+    assert compare.evaluate_tracking(rock.ProjectionController(), episodes=1, stick=0.5,
+                                     terrain="flat")["samples"] > 0
+
+
 def test_every_default_evaluation_seed_is_the_held_out_one():
     import inspect
     from examples import compare, seed_study
