@@ -9,7 +9,8 @@ rough ground with randomisation (held-out episodes from compare.HELD_OUT_SEED, c
 s; a fixed deflection draws nothing, so every s meets the same terrain, dynamics and directions and
 is paired with the controller episode by episode), and laps of the rectangle with the tape
 operator at deflection s (seeds 0 to laps - 1). The projection controller uses the command's
-direction only, so it is one point; plain PPO is scored at full stick. Along the dial the operator chooses where on the speed-precision line to be.
+direction only, so it is one point; plain PPO is scored at full stick. Along the dial the
+operator chooses where on the speed-precision line to be.
 """
 import functools
 import multiprocessing

@@ -181,4 +181,5 @@ if __name__ == "__main__":
     args = parser.parse_args()
     examples.script_backend()
     run(args.controller, args.terrain, seed=args.seed, operator=args.operator,
-        lookahead_m=args.lookahead, stick=args.stick, out_dir=examples.DOCS if args.docs else args.out_dir)
+        lookahead_m=args.lookahead, stick=args.stick,
+        out_dir=examples.DOCS if args.docs else args.out_dir)
