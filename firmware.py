@@ -82,7 +82,7 @@ def files(model_bytes, int8, ops, arena, tests, outputs, source="(bytes)",
     """path under firmware/ -> text: rock/model_data.cc (the model as a C array) and
     libraries/rock_core/src/rock_config.h (observation, quantisation from int8's scales and zero
     points, ops, arena, the boot self-test's int8 inputs and expected outputs, motor, controller,
-    jump)."""
+    stick, jump)."""
     mac = parse_mac(station_mac)
     unknown = [op for op in ops if op not in RESOLVER_CALLS]
     if unknown:
@@ -115,6 +115,10 @@ def files(model_bytes, int8, ops, arena, tests, outputs, source="(bytes)",
             "ROCK_VOLTAGE_LIMIT_V": f"{prm.voltage_limit_v!r}f",
             "ROCK_PROJECTION_KP": f"{projection.kp!r}f",
             "ROCK_PROJECTION_KD": f"{projection.kd!r}f"},
+        "The stick (rock.stick_command): centred below the dead zone, the command's length.": {
+            "ROCK_STICK_DEAD_ZONE": f"{rock.STICK_DEAD_ZONE!r}f",
+            "ROCK_STICK_PRECISE": f"{rock.STICK_PRECISE!r}f",
+            "ROCK_STICK_FULL": f"{rock.STICK_FULL!r}f"},
         "The jump (rock.JumpManeuver): aim, open-loop voltage for a time, coast.": {
             "ROCK_JUMP_VOLTS": f"{jump.volts!r}f",
             "ROCK_JUMP_SPIN_MS": int(round(jump.spin_s * 1000)),

@@ -46,6 +46,11 @@
 #define ROCK_PROJECTION_KP 20.0f
 #define ROCK_PROJECTION_KD 0.0f
 
+// The stick (rock.stick_command): centred below the dead zone, the command's length.
+#define ROCK_STICK_DEAD_ZONE 0.1f
+#define ROCK_STICK_PRECISE 0.5f
+#define ROCK_STICK_FULL 1.0f
+
 // The jump (rock.JumpManeuver): aim, open-loop voltage for a time, coast.
 #define ROCK_JUMP_VOLTS 15.0f
 #define ROCK_JUMP_SPIN_MS 360
