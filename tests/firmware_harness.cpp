@@ -4,7 +4,9 @@
 //   Q scale zero_point x                             -> the int8 quantisation of x
 //   R / A f0..f14                                    -> reset / step the projection controller on a frame
 //   V action motor_velocity                          -> the velocity loop's voltage
-//   P hex                                            -> 1 mode dx dy seq if the packet is accepted, else 0
+//   P hex                                            -> 1 mode cx cy centred seq if accepted, else 0
+//   C hex                                            -> parsed, then the obeyed command: cx cy centred
+//   S x y                                            -> the station's stick from its two axes
 //   J held motor_angle motor_velocity now_ms         -> jump phase, volts, coast
 #include <cstdio>
 #include <cstdlib>
@@ -23,6 +25,7 @@ int main() {
   char op[4];
   RockProjection projection = {0.0f, false};
   RockJump jump = {ROCK_JUMP_IDLE, 0};
+  RockCommand obeyed = {ROCK_MODE_STOP, {1.0f, 0.0f}, false, 0, 0, ROCK_PACKET_VERSION};
   while (scanf("%3s", op) == 1) {
     if (op[0] == 'F') {
       RockState s;
@@ -66,18 +69,30 @@ int main() {
       bool coast;
       const float volts = rock_jump_volts(&jump, held != 0, angle, velocity, now_ms, &coast);
       printf("%u %.9g %d\n", jump.phase, volts, coast ? 1 : 0);
-    } else if (op[0] == 'P') {
+    } else if (op[0] == 'P' || op[0] == 'C') {
       char hex[1024];
       if (scanf("%1023s", hex) != 1) return 2;
       uint8_t bytes[512];
       int length = 0;
       if (strcmp(hex, "-") != 0)
         for (int i = 0; hex[i] && hex[i + 1]; i += 2) bytes[length++] = (uint8_t)strtol(std::string(hex + i, 2).c_str(), 0, 16);
-      RockCommand command = {255, {0, 0}, 0};
-      if (rock_parse_command(bytes, length, &command))
-        printf("1 %u %.9g %.9g %u\n", command.mode, command.direction[0], command.direction[1], command.sequence);
-      else
+      RockCommand command = {255, {0, 0}, false, 0, 0, 0};
+      const bool parsed = rock_parse_command(bytes, length, &command);
+      if (op[0] == 'C') {
+        if (parsed) rock_command_obey(&obeyed, &command);
+        printf("%d %.9g %.9g %d\n", parsed ? 1 : 0, obeyed.command[0], obeyed.command[1],
+               obeyed.centred ? 1 : 0);
+      } else if (parsed) {
+        printf("1 %u %.9g %.9g %d %u\n", command.mode, command.command[0], command.command[1],
+               command.centred ? 1 : 0, command.sequence);
+      } else {
         printf("0 %u\n", command.mode);
+      }
+    } else if (op[0] == 'S') {
+      float x, y, stick[2];
+      if (scanf("%f %f", &x, &y) != 2) return 2;
+      rock_station_stick(x, y, stick);
+      printf("%.9g %.9g\n", stick[0], stick[1]);
     }
     fflush(stdout);
   }

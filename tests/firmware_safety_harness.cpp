@@ -3,7 +3,7 @@
 //   consts                                  -> the constants the rules are reasoned with
 //   link_start NONCE                        -> the link's nonce
 //   packet NOW_MS HEX                       -> parsed accepted (the radio callback's two checks)
-//   pack MODE DX DY NONCE SEQ               -> the packet's hex
+//   pack MODE SX SY NONCE SEQ               -> the packet's hex (SX, SY: the stick)
 //   link NOW_MS RANDOM                      -> alive renewed nonce (the step's link check)
 //   battery_init / battery NOW_MS OK VOLTS  -> filtered_v low known
 //   imu NOW_MS / motor NOW_MS               -> (a report arrived; no answer)
@@ -61,10 +61,10 @@ int main() {
       printf("%d %d\n", parsed ? 1 : 0, accepted ? 1 : 0);
     } else if (o == "pack") {
       unsigned mode, nonce, sequence;
-      float dx, dy;
-      if (scanf("%u %f %f %u %u", &mode, &dx, &dy, &nonce, &sequence) != 5) return 2;
+      float sx, sy;
+      if (scanf("%u %f %f %u %u", &mode, &sx, &sy, &nonce, &sequence) != 5) return 2;
       uint8_t packet[ROCK_COMMAND_PACKET_BYTES];
-      rock_pack_command((uint8_t)mode, dx, dy, nonce, sequence, packet);
+      rock_pack_command((uint8_t)mode, sx, sy, nonce, sequence, packet);
       for (int i = 0; i < ROCK_COMMAND_PACKET_BYTES; ++i) printf("%02x", packet[i]);
       printf("\n");
     } else if (o == "link") {

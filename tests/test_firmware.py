@@ -11,6 +11,7 @@ import configs  # noqa: F401  first: it pins the CPU kernels before numpy and to
 import numpy as np
 import pytest
 
+import robot
 import rock
 from sitl import crc8  # the station's CRC-8 in Python, written once
 
@@ -33,12 +34,14 @@ def harness(tmp_path_factory):
     return run
 
 
-def random_states(n, seed=0):
+def random_states(n, seed=0, length=1.0):
+    """n random states whose command has the given length (the stick's, rock.stick_command)."""
     rng = np.random.default_rng(seed)
     quats = rng.normal(size=(n, 4))
     quats /= np.linalg.norm(quats, axis=1, keepdims=True)           # (w, x, y, z), either sign of w
     angles = rng.uniform(-np.pi, np.pi, n)
-    return [dict(last_action=rng.uniform(-1, 1), command=(math.cos(a), math.sin(a)), quat_wxyz=q,
+    return [dict(last_action=rng.uniform(-1, 1), command=(length * math.cos(a),
+                                                          length * math.sin(a)), quat_wxyz=q,
                  gyro=rng.uniform(-60, 60, 3), motor_angle=rng.uniform(-30, 30),
                  motor_velocity=rng.uniform(-80, 80))
             for q, a in zip(quats, angles)]
@@ -56,8 +59,10 @@ def python_frame(s):
                                   s["motor_angle"], s["motor_velocity"])
 
 
-def test_observation_frame_equals_the_simulators(harness):
-    states = random_states(3000)
+@pytest.mark.parametrize("length", [1.0, 0.75, rock.STICK_PRECISE])
+def test_observation_frame_equals_the_simulators(harness, length):
+    # The command is the stick's (rock.stick_command): full, between the gaits, and precise.
+    states = random_states(3000, length=length)
     out = harness(["F " + line(s) for s in states])
     worst, compared = np.zeros(len(rock.OBS_SPEC)), 0
     for s, row in zip(states, out):
@@ -68,6 +73,8 @@ def test_observation_frame_equals_the_simulators(harness):
         worst = np.maximum(worst, np.abs(values[:15] - python_frame(s)))      # per field
         compared += 1
     assert compared > 2950
+    commands = np.array([row.split()[1:3] for row in out], dtype=float)
+    assert np.allclose(np.linalg.norm(commands, axis=1), length, atol=1e-6)   # not normalised
     wrong = {name: round(float(e), 6) for (name, _), e in zip(rock.OBS_SPEC, worst) if e > 1e-5}
     assert not wrong, f"rock_observation_frame differs from rock.observation_frame in {wrong}"
 
@@ -84,7 +91,7 @@ def test_a_wrong_sign_would_be_caught(harness):
 
 
 def test_history_is_newest_first_like_the_env(harness):
-    states = random_states(4, seed=1)
+    states = random_states(4, seed=1, length=0.75)
     out = np.array(harness(["T 4 " + " ".join(line(s) for s in states)])[0].split(), dtype=float)
     frames = [python_frame(s) for s in states]
     expected = np.concatenate([frames[3], frames[2], frames[1]])
@@ -127,17 +134,36 @@ def test_projection_controller_and_velocity_loop_match(harness):
         assert float(v) == pytest.approx(expected, abs=1e-5)
 
 
-def pack(mode, dx, dy, seq):
-    def int16(value):
-        return int(round(value * 32767)).to_bytes(2, "little", signed=True)
-    body = bytes([ord("R"), ord("K"), 1, mode]) + int16(dx) + int16(dy) + bytes([seq])
+def pack_units(mode, x, y, seq):
+    """A version 1 packet with the stick in packet units (int16, 32767 = full stick)."""
+    body = bytes([ord("R"), ord("K"), 1, mode]) + b"".join(
+        int(v).to_bytes(2, "little", signed=True) for v in (x, y)) + bytes([seq])
     return body + bytes([crc8(body)])
+
+
+def pack(mode, sx, sy, seq):
+    return pack_units(mode, round(sx * 32767), round(sy * 32767), seq)
+
+
+def firmware_command(packet):
+    """rock.stick_command of the packet's stick, with rock_core.h's int16 rule: within one packet
+    unit of 32767 the stick is full (int16 rounding moves its length by at most 0.71 units)."""
+    units = np.frombuffer(packet[4:8], "<i2").astype(float)
+    length = np.linalg.norm(units)
+    return robot.stick_command(units / length if abs(length - 32767) <= 1 else units / 32767)
+
+
+def parsed(harness, packets):
+    """(accepted, mode, command, centred) per packet, from the firmware's parser."""
+    rows = [row.split() for row in harness([f"P {p.hex() or '-'}" for p in packets])]
+    return [(row[0] == "1", int(row[1]), np.array(row[2:4], dtype=float) if len(row) > 2 else
+             None, len(row) > 2 and row[4] == "1") for row in rows]
 
 
 def test_packets_valid_accepted_invalid_rejected(harness):
     valid = pack(2, 0.6, -0.8, 7)
     accepted = harness([f"P {valid.hex()}"])[0].split()
-    assert accepted[0] == "1" and accepted[1] == "2" and accepted[4] == "7"
+    assert accepted[0] == "1" and accepted[1] == "2" and accepted[4] == "0" and accepted[5] == "7"
     assert float(accepted[2]) == pytest.approx(0.6, abs=1e-4)
     assert float(accepted[3]) == pytest.approx(-0.8, abs=1e-4)
     corrupted = []
@@ -146,9 +172,76 @@ def test_packets_valid_accepted_invalid_rejected(harness):
             bad = bytearray(valid)
             bad[i] ^= flip
             corrupted.append(bytes(bad))
-    rejected = [pack(4, 1, 0, 1), pack(1, 0, 0, 1), valid[:-1], valid + b"\x00", b""]
+    rejected = [pack(4, 1, 0, 1), pack(1, 1, 1, 1), valid[:-1], valid + b"\x00", b""]
     out = harness([f"P {(p.hex() or '-')}" for p in corrupted + rejected])
     assert all(row == "0 255" for row in out)  # rejected and the command left untouched
+
+
+def test_the_packets_stick_gives_the_command_stick_command_gives(harness):
+    # Every mode, sticks from centred through the dead zone's edge, the precise clip (0.3 -> 0.5),
+    # between the gaits and full, in random directions: the command and the centred flag are
+    # rock.stick_command's of the stick as the packet carries it (int16).
+    rng = np.random.default_rng(11)
+    lengths = [0.0, 0.05, 0.099, 0.101, 0.3, rock.STICK_PRECISE, 0.75, 0.9, rock.STICK_FULL]
+    cases = [(mode, length, rng.uniform(-np.pi, np.pi)) for mode in range(4) for length in lengths
+             for _ in range(5)]
+    packets = [pack(mode, length * math.cos(a), length * math.sin(a), 1) for mode, length, a in
+               cases]
+    for (mode, length, _), packet, (ok, got_mode, command, centred) in zip(
+            cases, packets, parsed(harness, packets)):
+        expected = firmware_command(packet)
+        assert ok and got_mode == mode and centred == (expected is None), (mode, length)
+        if expected is None:
+            assert np.all(command == 0.0)
+        else:
+            assert np.abs(command - expected).max() < 1e-6, (length, command, expected)
+    lengths_seen = {length: np.linalg.norm(c) for (_, length, _), (_, _, c, _) in
+                    zip(cases, parsed(harness, packets))}
+    assert lengths_seen[0.3] == pytest.approx(rock.STICK_PRECISE, abs=1e-6)        # the clip
+    assert lengths_seen[0.75] == pytest.approx(0.75, abs=1e-4)                     # kept
+
+
+def test_a_stick_longer_than_full_is_rejected_but_int16_rounding_of_full_is_not(harness):
+    rng = np.random.default_rng(12)
+    angles = np.concatenate([[0.0, np.pi / 4, -3 * np.pi / 4], rng.uniform(-np.pi, np.pi, 2000)])
+    # A full stick in any direction arrives 32766.3 to 32767.7 units long: full, length 1 exactly
+    # as Python's full stick; within one unit of 32767 too; beyond 32768 units, refused.
+    full = [pack(2, math.cos(a), math.sin(a), 1) for a in angles]      # (1, 0), unit diagonals
+    full += [pack_units(2, -32768, 0, 1), pack_units(2, 32767, 200, 1), pack_units(1, 0, 32766, 1)]
+    too_long = [pack(2, 1, 1, 1), pack(1, 0.8, 0.7, 1), pack(0, 0.75, -0.7, 1),
+                pack_units(2, 32767, 300, 1), pack_units(3, -32768, -32768, 1)]
+    out = parsed(harness, full + too_long + [pack_units(2, 32765, 0, 1)])
+    assert all(ok for ok, *_ in out[:len(full)])
+    lengths = np.array([np.linalg.norm(c) for _, _, c, _ in out[:len(full)]])
+    assert np.abs(lengths - rock.STICK_FULL).max() < 1e-6
+    assert not any(ok for ok, *_ in out[len(full):-1])                   # every mode alike
+    assert out[-1][0] and out[-1][2][0] == pytest.approx(32765 / 32767, abs=1e-7)  # not full
+
+
+def test_a_centred_stick_keeps_the_command_the_observation_holds(harness):
+    # As RockEnv.set_command: a centred stick leaves the command; the next deflection replaces it.
+    packets = [pack(1, 0.6, -0.8, 1), pack(1, 0.0, 0.0, 2), pack(2, 0.05, 0.0, 3),
+               pack(2, 0.0, 0.3, 4), pack(2, 1, 1, 5)]
+    rows = [row.split() for row in harness([f"C {p.hex()}" for p in packets])]
+    assert rows[0][0] == "1" and rows[0][3] == "0"
+    assert np.allclose(np.array(rows[0][1:3], dtype=float), (0.6, -0.8), atol=1e-4)
+    assert rows[1] == rows[2] == rows[0][:3] + ["1"]                    # centred: held, flagged
+    assert rows[3][0] == "1" and rows[3][3] == "0"
+    assert np.allclose(np.array(rows[3][1:3], dtype=float), (0.0, rock.STICK_PRECISE), atol=1e-6)
+    assert rows[4] == ["0"] + rows[3][1:]                               # rejected: unchanged
+
+
+def test_the_station_sends_the_stick_clipped_to_full_and_centred_in_the_dead_zone(harness):
+    axes = [(0.05, 0.05), (0.0, -0.099), (0.3, 0.4), (-0.6, 0.8), (1.0, 1.0), (-1.0, 0.2),
+            (0.0, 0.0)]
+    out = np.array([row.split() for row in harness([f"S {x} {y}" for x, y in axes])], dtype=float)
+    for (x, y), stick in zip(axes, out):
+        length = math.hypot(x, y)
+        expected = ((0.0, 0.0) if length < rock.STICK_DEAD_ZONE else
+                    np.array([x, y]) * min(1.0, rock.STICK_FULL / length))
+        assert np.abs(stick - expected).max() < 1e-6, (x, y, stick)
+    sent = [pack(1, *stick, 1) for stick in out]                        # and the robot takes it
+    assert all(ok for ok, *_ in parsed(harness, sent))
 
 
 def test_packet_parser_survives_random_bytes(harness):

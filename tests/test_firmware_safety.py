@@ -45,19 +45,19 @@ def consts(harness):
     return dict(zip(names, (float(v) for v in harness(["consts"])[0].split())))
 
 
-def direction_bytes(dx, dy):
-    return b"".join(int(round(v * 32767)).to_bytes(2, "little", signed=True) for v in (dx, dy))
+def stick_bytes(sx, sy):
+    return b"".join(int(round(v * 32767)).to_bytes(2, "little", signed=True) for v in (sx, sy))
 
 
-def pack(mode, dx, dy, nonce, seq):
+def pack(mode, sx, sy, nonce, seq):
     """Version 2 as rock_core.h documents it, written independently of rock_pack_command."""
-    body = b"RK\x02" + bytes([mode]) + direction_bytes(dx, dy) \
+    body = b"RK\x02" + bytes([mode]) + stick_bytes(sx, sy) \
         + (nonce % 2**32).to_bytes(4, "little") + (seq % 2**32).to_bytes(4, "little")
     return (body + bytes([crc8(body)])).hex()
 
 
-def pack_v1(mode, dx, dy, seq):
-    body = b"RK\x01" + bytes([mode]) + direction_bytes(dx, dy) + bytes([seq])
+def pack_v1(mode, sx, sy, seq):
+    body = b"RK\x01" + bytes([mode]) + stick_bytes(sx, sy) + bytes([seq])
     return (body + bytes([crc8(body)])).hex()
 
 
@@ -125,8 +125,10 @@ def test_replayed_old_and_foreign_packets_are_ignored(harness):
              f"packet 3 {pack(POLICY, 1, 0, 5, 11)}",        # the next one: obeyed
              f"packet 4 {pack(POLICY, 1, 0, 6, 12)}",        # another nonce (another boot or link)
              f"packet 5 {pack_v1(POLICY, 1, 0, 200)}",       # an old station: parsed, never obeyed
-             f"packet 6 {pack(POLICY, 0, 0, 5, 13)}"]        # driving with no direction: malformed
-    assert harness(lines)[1:] == ["1 1", "1 0", "1 0", "1 1", "1 0", "1 0", "0 0"]
+             f"packet 6 {pack(POLICY, 0, 0, 5, 13)}",        # a centred stick: obeyed (action 0)
+             f"packet 7 {pack(POLICY, 1, 1, 5, 14)}",        # a stick longer than full: malformed
+             f"packet 8 {pack(POLICY, 0, 1, 5, 14)}"]        # its sequence, well formed: obeyed
+    assert harness(lines)[1:] == ["1 1", "1 0", "1 0", "1 1", "1 0", "1 0", "1 1", "0 0", "1 1"]
 
 
 def test_sequence_numbers_wrap_around(harness):

@@ -59,7 +59,9 @@ static bool policy_ready = false;               // false: never touch the interp
 // The radio link, written by the ESP-NOW callback (WiFi task, core 0), read by loop() (core 1).
 static portMUX_TYPE link_lock = portMUX_INITIALIZER_UNLOCKED;
 static RockLink radio_link;
-static RockCommand command = {ROCK_MODE_STOP, {1.0f, 0.0f}, 0, 0, ROCK_PACKET_VERSION};
+// Until a packet comes the observation holds full stick along +x, as RockEnv.reset with a centred
+// stick does.
+static RockCommand command = {ROCK_MODE_STOP, {1.0f, 0.0f}, false, 0, 0, ROCK_PACKET_VERSION};
 static volatile bool old_station_heard = false;
 
 static const char* refusal = nullptr;           // why the robot refuses to run, or nullptr
@@ -258,7 +260,8 @@ static void on_receive(const esp_now_recv_info_t* info, const uint8_t* data, int
   if (parsed.version == 1) { old_station_heard = true; return; }
   const uint32_t now_ms = millis();
   portENTER_CRITICAL(&link_lock);
-  if (rock_link_accept(&radio_link, &parsed, now_ms)) command = parsed;  // right nonce, newer seq
+  if (rock_link_accept(&radio_link, &parsed, now_ms))          // right nonce, newer sequence
+    rock_command_obey(&command, &parsed);                       // a centred stick keeps the command
   portEXIT_CRITICAL(&link_lock);
 }
 
@@ -483,7 +486,7 @@ void loop() {
   if (mode != last_mode) { projection.has_previous = false; last_mode = mode; }
 
   // The observation every step, stopped or not, so that the history is continuous.
-  RockState state = {last_action, {current.direction[0], current.direction[1]},
+  RockState state = {last_action, {current.command[0], current.command[1]},
                      {quat[0], quat[1], quat[2], quat[3]}, {gyro[0], gyro[1], gyro[2]}, motor_angle,
                      motor_velocity};
   float frame[ROCK_OBS_FRAME];
@@ -512,6 +515,15 @@ void loop() {
   } else if (mode == ROCK_MODE_JUMP && !decision.jump_coast) {
     volts = rock_clip(decision.jump_volts, -ROCK_VOLTAGE_LIMIT_V, ROCK_VOLTAGE_LIMIT_V);
     coast = false;
+  }
+  // A centred stick: target velocity 0 whatever the controller said, as RockEnv.step holds action
+  // 0. The controller still ran, so its state and the step's timing are a driving step's.
+  const bool centred = current.centred && !coast &&
+                       (mode == ROCK_MODE_PROJECTION || mode == ROCK_MODE_POLICY);
+  if (centred) {
+    action = 0.0f;
+    volts = rock_velocity_loop_volts(action, motor_velocity);
+    flags |= ROCK_FLAG_CENTRED;
   }
   if (coast) motor_coast(); else motor_volts(volts);
   last_action = action;

@@ -1,8 +1,9 @@
 // station.ino: ROCK's handheld station, a second Seeed XIAO ESP32S3 with a 2-axis joystick and two
-// buttons. It sends the commanded direction and mode over ESP-NOW at 50 Hz, encrypted and to the
-// paired robot only, and prints the robot's telemetry on USB serial. The robot stops when no new
-// packet came for ROCK_LINK_LOST_MS. Packet formats and pairing keys are rock_core.h's and
-// rock_config.h's, the same files the robot is built from (firmware/README.md, Pairing).
+// buttons. It sends the stick (the joystick's deflection vector, rock_station_stick) and the mode
+// over ESP-NOW at 50 Hz, encrypted and to the paired robot only, and prints the robot's telemetry
+// on USB serial. The robot stops when no new packet came for ROCK_LINK_LOST_MS. Packet formats,
+// the stick's constants and pairing keys are rock_core.h's and rock_config.h's, the same files the
+// robot is built from (firmware/README.md, Pairing).
 #include <Arduino.h>
 #include <WiFi.h>
 #include <esp_now.h>
@@ -13,7 +14,6 @@
 // channels, D2 = GPIO3, D3 = GPIO4.
 static const int PIN_JOY_X = A0, PIN_JOY_Y = A1;        // joystick: up = +y, right = +x
 static const int PIN_MODE = D2, PIN_JUMP = D3;          // buttons to ground (internal pull-ups)
-static const float DEAD_ZONE = 0.15f;
 static const uint32_t TELEMETRY_LOST_MS = 500;          // after this, the robot's nonce is too old
 
 static const uint8_t robot_mac[6] = ROCK_ROBOT_MAC;     // the robot prints its MAC at boot
@@ -23,7 +23,6 @@ static const uint8_t espnow_lmk[ROCK_KEY_BYTES] = ROCK_ESPNOW_LMK;
 static const char* refusal = nullptr;                   // why the station refuses, or nullptr
 static uint8_t mode = ROCK_MODE_STOP;
 static uint32_t sequence = 0;
-static float direction[2] = {0.0f, 1.0f};
 
 // The robot's latest telemetry, written by the ESP-NOW callback (WiFi task), read by loop().
 static portMUX_TYPE telemetry_lock = portMUX_INITIALIZER_UNLOCKED;
@@ -91,8 +90,10 @@ void loop() {
   const bool mode_down = digitalRead(PIN_MODE) == LOW;          // stop -> projection -> policy
   if (mode_down && !mode_was_down) mode = (mode == ROCK_MODE_POLICY) ? ROCK_MODE_STOP : mode + 1;
   mode_was_down = mode_down;
-  const float x = axis(PIN_JOY_X), y = axis(PIN_JOY_Y);
-  if (sqrtf(x * x + y * y) > DEAD_ZONE) { direction[0] = x; direction[1] = y; }  // keep the last
+  // The deflection is the gait (ROCK_STICK_PRECISE to ROCK_STICK_FULL); released, the stick is sent
+  // centred, (0, 0), and the robot holds action 0.
+  float stick[2];
+  rock_station_stick(axis(PIN_JOY_X), axis(PIN_JOY_Y), stick);
   const uint8_t send_mode = digitalRead(PIN_JUMP) == LOW ? (uint8_t)ROCK_MODE_JUMP : mode;
 
   portENTER_CRITICAL(&telemetry_lock);
@@ -105,7 +106,7 @@ void loop() {
   // The robot obeys only packets carrying the nonce of its telemetry: without one, send nothing.
   if (fresh) {
     uint8_t packet[ROCK_COMMAND_PACKET_BYTES];
-    rock_pack_command(send_mode, direction[0], direction[1], t.robot_nonce, sequence++, packet);
+    rock_pack_command(send_mode, stick[0], stick[1], t.robot_nonce, sequence++, packet);
     esp_now_send(robot_mac, packet, sizeof(packet));
   } else if (say) {
     Serial.printf("station: waiting for the robot's telemetry (station MAC %s)\n",

@@ -21,7 +21,8 @@
 // axis).
 struct RockState {
   float last_action;       // the action applied last step, [-1, 1]
-  float command[2];        // commanded rolling direction, unit vector in the world frame
+  float command[2];        // the command in the world frame (rock.stick_command): the stick's
+                           // direction, its length in [ROCK_STICK_PRECISE, ROCK_STICK_FULL]
   float quat[4];           // body-to-world orientation, (w, x, y, z): the BNO085's (real, i, j, k)
   float gyro_body[3];      // body angular velocity about x (u), y (v), z (w), rad/s
   float motor_angle;       // pendulum angle from u, rad (Vertiq obs_angular_displacement)
@@ -118,8 +119,10 @@ static inline float rock_projection_action(RockProjection* c, const float frame[
 
 // Radio: the station's command packet (ESP-NOW payload), little-endian.
 // Version 2, 17 bytes, the one the robot obeys:
-//   0-1 'R' 'K' | 2 version | 3 mode | 4-5 direction x, 6-7 direction y (int16, 1/32767)
+//   0-1 'R' 'K' | 2 version | 3 mode | 4-5 stick x, 6-7 stick y (int16, 1/32767)
 //   | 8-11 robot nonce (uint32) | 12-15 sequence (uint32) | 16 CRC-8
+// The stick is the joystick's deflection vector (rock.stick): its length is the deflection, 0 to
+// ROCK_STICK_FULL (32767 units), and (0, 0) is a centred stick.
 // Version 1, 10 bytes (bytes 0-7 as above, 8 sequence (uint8), 9 CRC-8), is still parsed so that an
 // old station is recognised, but never obeyed: it carries no nonce (rock_link_accept below).
 enum RockMode : uint8_t {
@@ -131,7 +134,8 @@ enum RockMode : uint8_t {
 
 struct RockCommand {
   uint8_t mode;
-  float direction[2];
+  float command[2];        // what the observation holds (rock.stick_command), (0, 0) if centred
+  bool centred;            // the stick is inside ROCK_STICK_DEAD_ZONE: driving modes hold action 0
   uint32_t sequence;       // counts up by one per packet at the station
   uint32_t nonce;          // the robot nonce the station heard in telemetry (0 in version 1)
   uint8_t version;
@@ -157,9 +161,21 @@ static inline void rock_write_u32(uint8_t* p, uint32_t v) {
   for (int i = 0; i < 4; ++i) p[i] = (uint8_t)(v >> (8 * i));
 }
 
+// The packet's unit: full stick is 32767.
+#define ROCK_STICK_UNITS 32767
+static_assert(ROCK_STICK_FULL == 1.0f, "the packet's int16 stick has full stick at 32767");
+// int16 rounding moves a stick's length by at most 0.71 units (half a unit on each component), so
+// a full stick arrives 32766.3 to 32767.7 units long: within one unit of 32767 a stick is full
+// (the command has length 1 exactly, as Python's full stick has), beyond it longer than full
+// (refused, as rock.stick_command refuses it; Python allows 1e-6 of a float64, this the int16's
+// 3e-5). Squared in integers, both tests are exact.
+#define ROCK_STICK_FULL_MIN_SQUARED ((long long)(ROCK_STICK_UNITS - 1) * (ROCK_STICK_UNITS - 1))
+#define ROCK_STICK_FULL_MAX_SQUARED ((long long)(ROCK_STICK_UNITS + 1) * (ROCK_STICK_UNITS + 1))
+
 // Accepts only a whole, well-formed packet: right length for its version, magic, CRC, known mode,
-// and (for the driving modes) a direction that is not zero. Anything else leaves *out untouched and
-// returns false. Whether the packet is new is rock_link_accept's question, not this one's.
+// and a stick no longer than full (within int16 rounding). Anything else leaves *out untouched and
+// returns false. A centred stick (inside ROCK_STICK_DEAD_ZONE) is a valid packet: in the driving
+// modes it means action 0, as in RockEnv. Whether the packet is new is rock_link_accept's question.
 static inline bool rock_parse_command(const uint8_t* data, int length, RockCommand* out) {
   if (data == 0 || length < 3 || data[0] != 'R' || data[1] != 'K') return false;
   const uint8_t version = data[2];
@@ -168,22 +184,52 @@ static inline bool rock_parse_command(const uint8_t* data, int length, RockComma
   if (rock_crc8(data, length - 1) != data[length - 1]) return false;
   if (data[3] > ROCK_MODE_JUMP) return false;
   const int16_t x = (int16_t)(data[4] | (data[5] << 8)), y = (int16_t)(data[6] | (data[7] << 8));
-  const float dx = x / 32767.0f, dy = y / 32767.0f, norm = sqrtf(dx * dx + dy * dy);
-  const bool drives = data[3] == ROCK_MODE_PROJECTION || data[3] == ROCK_MODE_POLICY;
-  if (drives && norm < 0.05f) return false;
+  const long long squared = (long long)x * x + (long long)y * y;
+  if (squared > ROCK_STICK_FULL_MAX_SQUARED) return false;
+  // rock.stick_command: the stick's direction, its length clipped to [precise, full]
+  const float sx = x / (float)ROCK_STICK_UNITS, sy = y / (float)ROCK_STICK_UNITS;
+  const float deflection = sqrtf(sx * sx + sy * sy);
+  const bool centred = deflection < ROCK_STICK_DEAD_ZONE;
+  const float length_clipped = squared >= ROCK_STICK_FULL_MIN_SQUARED ? ROCK_STICK_FULL
+                               : rock_clip(deflection, ROCK_STICK_PRECISE, ROCK_STICK_FULL);
   out->mode = data[3];
-  out->direction[0] = norm > 0 ? dx / norm : 0.0f;
-  out->direction[1] = norm > 0 ? dy / norm : 0.0f;
+  out->command[0] = centred ? 0.0f : sx / deflection * length_clipped;
+  out->command[1] = centred ? 0.0f : sy / deflection * length_clipped;
+  out->centred = centred;
   out->version = version;
   out->nonce = version == 1 ? 0 : rock_read_u32(data + 8);
   out->sequence = version == 1 ? data[8] : rock_read_u32(data + 12);
   return true;
 }
 
-static inline void rock_pack_command(uint8_t mode, float dx, float dy, uint32_t nonce,
+// An obeyed packet becomes the command. A centred stick carries no command: the one held stays,
+// as RockEnv.set_command keeps its direction and deflection, so that the observation goes on
+// seeing the command the policy was last given while the robot holds action 0.
+static inline void rock_command_obey(RockCommand* current, const RockCommand* packet) {
+  const float held[2] = {current->command[0], current->command[1]};
+  *current = *packet;
+  if (packet->centred) {
+    current->command[0] = held[0];
+    current->command[1] = held[1];
+  }
+}
+
+// The station's stick from the joystick's two axes (each about -1 to 1): the vector, its length
+// clipped to ROCK_STICK_FULL (a square gate's corner reaches 1.41), and (0, 0) inside
+// ROCK_STICK_DEAD_ZONE: a released stick means action 0, not the last direction kept.
+static inline void rock_station_stick(float x, float y, float stick[2]) {
+  const float length = sqrtf(x * x + y * y);
+  const float scale = length < ROCK_STICK_DEAD_ZONE ? 0.0f
+                      : length > ROCK_STICK_FULL ? ROCK_STICK_FULL / length : 1.0f;
+  stick[0] = x * scale;
+  stick[1] = y * scale;
+}
+
+// sx, sy: the stick (rock_station_stick); each component is clipped to [-1, 1] for the int16.
+static inline void rock_pack_command(uint8_t mode, float sx, float sy, uint32_t nonce,
                                      uint32_t sequence, uint8_t packet[ROCK_COMMAND_PACKET_BYTES]) {
-  const int16_t x = (int16_t)lroundf(rock_clip(dx, -1, 1) * 32767.0f);
-  const int16_t y = (int16_t)lroundf(rock_clip(dy, -1, 1) * 32767.0f);
+  const int16_t x = (int16_t)lroundf(rock_clip(sx, -1, 1) * (float)ROCK_STICK_UNITS);
+  const int16_t y = (int16_t)lroundf(rock_clip(sy, -1, 1) * (float)ROCK_STICK_UNITS);
   packet[0] = 'R'; packet[1] = 'K'; packet[2] = ROCK_PACKET_VERSION; packet[3] = mode;
   packet[4] = (uint8_t)(x & 0xFF); packet[5] = (uint8_t)((x >> 8) & 0xFF);
   packet[6] = (uint8_t)(y & 0xFF); packet[7] = (uint8_t)((y >> 8) & 0xFF);
@@ -200,6 +246,7 @@ static inline void rock_pack_command(uint8_t mode, float dx, float dy, uint32_t 
 #define ROCK_FLAG_MOTOR_STALE 0x10       // no angle and velocity reply for ROCK_MOTOR_STALE_MS
 #define ROCK_FLAG_POLICY_FAILED 0x20     // the model could not be allocated, self-tested or run
 #define ROCK_FLAG_BATTERY_UNKNOWN 0x40   // no plausible battery reading for ROCK_BATTERY_STALE_MS
+#define ROCK_FLAG_CENTRED 0x80           // the stick is centred: a driving mode holds action 0
 #define ROCK_FLAGS_STOP (ROCK_FLAG_RADIO_LOST | ROCK_FLAG_LOW_BATTERY | ROCK_FLAG_IMU_STALE | \
                          ROCK_FLAG_MOTOR_STALE | ROCK_FLAG_BATTERY_UNKNOWN)
 
