@@ -35,6 +35,9 @@ SITL_DIR = os.path.join(FIRMWARE, "sitl")
 STATION_MAC = "24:6F:28:00:00:01"
 """The station the world's radio speaks as (world.cpp); the SITL build pairs the sketch with it."""
 STOP, PROJECTION, POLICY = 0, 1, 2
+SENSORS = ("quat_w", "quat_x", "quat_y", "quat_z", "gyro_u", "gyro_v", "gyro_w", "motor_angle",
+           "motor_velocity")
+"""The columns of Sitl.set_world's reading and of cosimulate's log["sensors"]."""
 _ACTIVE, _BOOTS, _HANDLES = [], itertools.count(), set()
 
 
@@ -183,13 +186,19 @@ class Sitl:
         self.text = ""
         return text
 
-    def set_world(self, state, battery_v):
-        """The sensors' truth: a rock.State (PyBullet's quaternion, world angular velocity)."""
+    def set_world(self, state, battery_v) -> np.ndarray:
+        """The sensors' truth: a rock.State (PyBullet's quaternion, world angular velocity).
+        Returns what the world's sensors now read, as float32: quaternion (w, x, y, z), body
+        angular velocity (u, v, w), motor angle, motor velocity (SENSORS names them)."""
         x, y, z, w = state.quat
         gyro_body = rock.rotation_matrix(state.quat).T @ np.asarray(state.angular)
-        quat = (ctypes.c_float * 4)(w, x, y, z)
-        self.world.sitl_set_world(quat, (ctypes.c_float * 3)(*gyro_body), state.motor_angle,
-                                  state.motor_velocity, battery_v)
+        sensors = np.array([w, x, y, z, *gyro_body, state.motor_angle, state.motor_velocity],
+                           dtype=np.float32)
+        values = [float(v) for v in sensors]
+        self.world.sitl_set_world((ctypes.c_float * 4)(*values[:4]),
+                                  (ctypes.c_float * 3)(*values[4:7]), values[7], values[8],
+                                  battery_v)
+        return sensors
 
     def motor(self):
         """The module's output now: volts while it drives, None while it coasts."""
@@ -223,11 +232,13 @@ def crc8(data) -> int:
     return crc
 
 
-def pack_command(mode, direction, nonce, sequence) -> bytes:
-    """The station's version 2 command packet (rock_core.h, rock_pack_command): 17 bytes."""
-    dx, dy = (int(round(float(np.clip(v, -1, 1)) * 32767)) for v in direction)
-    body = (b"RK\x02" + bytes([mode]) + dx.to_bytes(2, "little", signed=True)
-            + dy.to_bytes(2, "little", signed=True) + (nonce % 2**32).to_bytes(4, "little")
+def pack_command(mode, stick, nonce, sequence) -> bytes:
+    """The station's version 2 command packet (rock_core.h, rock_pack_command): 17 bytes. stick:
+    the joystick's deflection vector (rock.stick; (0, 0) centred), each component clipped to
+    [-1, 1] as the int16 needs; the robot refuses one longer than full (rock_parse_command)."""
+    sx, sy = (int(round(float(np.clip(v, -1, 1)) * 32767)) for v in stick)
+    body = (b"RK\x02" + bytes([mode]) + sx.to_bytes(2, "little", signed=True)
+            + sy.to_bytes(2, "little", signed=True) + (nonce % 2**32).to_bytes(4, "little")
             + (sequence % 2**32).to_bytes(4, "little"))
     return body + bytes([crc8(body)])
 
@@ -245,18 +256,21 @@ def parse_telemetry(data: bytes) -> dict:
 
 
 class Station:
-    """The handheld station as station.ino behaves: a command every period_ms with the nonce last
-    heard in telemetry and a sequence counting up; the radio loses a packet with probability
-    loss, delays each by delay_us, and replays an old one with probability replay. silent stops
-    it sending; fixed_mode, when set, is sent whatever the operator asks."""
+    """The handheld station as station.ino behaves: a command (mode and stick) every period_ms
+    with the nonce last heard in telemetry and a sequence counting up; the radio loses a packet
+    with probability loss, delays each by delay_us, and replays an old one with probability
+    replay. silent stops it sending; fixed_mode, when set, is sent whatever the operator asks.
+    stick is the joystick's deflection vector (rock.stick), (0, 0) when centred; deliveries
+    lists (time_us, packet) of every packet delivered, replays included."""
 
     def __init__(self, period_ms=20, loss=0.0, delay_us=1000, replay=0.0, seed=0):
         self.period_us, self.loss, self.delay_us, self.replay = period_ms * 1000, loss, delay_us, \
             replay
         self.rng = np.random.default_rng(seed)
         self.nonce, self.sequence, self.next_us, self.sent = 0, 0, 0, []
-        self.mode, self.direction, self.silent, self.fixed_mode = STOP, (1.0, 0.0), False, None
+        self.mode, self.stick, self.silent, self.fixed_mode = STOP, (1.0, 0.0), False, None
         self.last_delivery_us, self.heard = None, []     # heard: (time_us, telemetry) packets
+        self.deliveries = []
 
     def tick(self, sitl: Sitl, now_us):
         for at, fields in sitl.telemetry():
@@ -266,27 +280,33 @@ class Station:
             if not self.silent:
                 self.sequence += 1
                 mode = self.mode if self.fixed_mode is None else self.fixed_mode
-                packet = pack_command(mode, self.direction, self.nonce, self.sequence)
+                packet = pack_command(mode, self.stick, self.nonce, self.sequence)
                 self.sent.append(packet)
                 if self.rng.random() >= self.loss:
                     self.last_delivery_us = self.next_us + self.delay_us
-                    sitl.deliver(packet, self.last_delivery_us)
+                    self._deliver(sitl, packet, self.last_delivery_us)
                 if len(self.sent) > 10 and self.rng.random() < self.replay:
                     old = self.sent[int(self.rng.integers(0, len(self.sent) - 5))]
-                    sitl.deliver(old, self.next_us + self.delay_us)
+                    self._deliver(sitl, old, self.next_us + self.delay_us)
             self.next_us += self.period_us
+
+    def _deliver(self, sitl, packet, at_us):
+        sitl.deliver(packet, at_us)
+        self.deliveries.append((at_us, packet))
 
 
 def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, battery_v=None,
                hold=True, events=(), until=None) -> dict:
     """Boots the sketch and runs it against env (reset already) for seconds of world time after
-    setup() returned. operator(position_xy, t_s) -> (mode, direction), or None to keep them, is
-    the person at the station; battery_v(t_s) the pack's voltage (default 22.2 V); events a list
-    of (t_s, function(sitl, station)) applied once at t_s. With hold the robot is held still (no
-    physics) until the module first drives, and then released at the start of that control step.
+    setup() returned. operator(position_xy, t_s) -> (mode, stick), or None to keep them, is the
+    person at the station (stick: the joystick's deflection vector, rock.stick; (0, 0) centred);
+    battery_v(t_s) the pack's voltage (default 22.2 V); events a list of (t_s, function(sitl,
+    station)) applied once at t_s. With hold the robot is held still (no physics) until the
+    module first drives, and then released at the start of that control step.
     until(t_s, state) -> True ends the run early. t_s counts from setup()'s return. Returns per
-    physics step: check_t_s and volts (the module's output, NaN coasting), and after the release
-    t_s and position; the serial text and start_us (world time of t_s = 0)."""
+    physics step: check_t_s, volts (the module's output, NaN coasting) and sensors (what the
+    world's sensors read then, SENSORS), and after the release t_s and position; the serial text
+    and start_us (world time of t_s = 0)."""
     battery_v = battery_v or (lambda t_s: 22.2)
     dt_us = int(round(env.params.physics_dt_s * 1e6))
     period_us = int(round(env.params.control_period_s * 1e6))
@@ -299,7 +319,7 @@ def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, batter
     sitl.set("imu_anchor_us", start)        # reports on the steps' grid, as the simulator sees
     pending = sorted(events, key=lambda e: e[0])
     held, released = [], not hold
-    log = {"check_t_s": [], "volts": [], "t_s": [], "position": []}
+    log = {"check_t_s": [], "volts": [], "sensors": [], "t_s": [], "position": []}
     k = 0
     while k * dt_us < seconds * 1e6:
         t_k = start + k * dt_us
@@ -309,9 +329,9 @@ def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, batter
         if operator is not None:
             command = operator(np.asarray(state.position[:2]), t_s)
             if command is not None:
-                station.mode, station.direction = command
+                station.mode, station.stick = command
         station.tick(sitl, t_k)
-        sitl.set_world(state, battery_v(t_s))
+        log["sensors"].append(sitl.set_world(state, battery_v(t_s)))
         sitl.run_until(t_k + dt_us // 2)
         volts = sitl.motor()
         log["check_t_s"].append(t_s)

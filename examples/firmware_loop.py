@@ -5,6 +5,7 @@ projection controller, or the int8 model in the host's TFLite Micro).
 
     python examples/firmware_loop.py                          # both modes, seeds 0 1 2
     python examples/firmware_loop.py --modes policy --seeds 0 1 2 3 4 5 6 7 8 9
+    python examples/firmware_loop.py --modes policy --stick 0.5      # the precise gait
 
 In policy mode the weights are read from flash (firmware/README.md, "Where the model lives"):
 the budget's 6.5 ms of inference (robot.FIRMWARE_BUDGET_US) puts the voltage about 10 ms into the
@@ -25,9 +26,9 @@ MODES = {"projection": (sitl.PROJECTION, "projection"), "policy": (sitl.POLICY, 
 """Station mode and the Python controller whose lap stands beside the firmware's."""
 
 
-def tape_operator(mode):
-    """The person at the station (rectangle.py's tape operator): the direction to the tape point
-    LOOKAHEAD_M beyond the robot's progress, which never decreases; None once round."""
+def tape_operator(mode, stick=rock.STICK_FULL):
+    """The person at the station (rectangle.py's tape operator): the stick deflected by stick
+    towards the tape point LOOKAHEAD_M beyond the robot's progress, which never decreases."""
     state = {"progress": 0.0, "completed": False}
 
     def operator(position, t_s):
@@ -35,19 +36,24 @@ def tape_operator(mode):
         state["completed"] = bool(state["progress"] >= rectangle.PERIMETER_M -
                                   rectangle.SWITCH_RADIUS_M)
         aim = rectangle.tape_point(state["progress"] + rectangle.LOOKAHEAD_M)
-        return mode, aim - position
+        return mode, rock.stick(aim - position, stick)
     return operator, state
 
 
-def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None) -> dict:
-    """One lap with the compiled firmware. Returns rectangle.lap_figures of its path (sampled every
-    control step from the release), the telemetry's longest step times, and the serial text."""
+def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None,
+        stick=rock.STICK_FULL) -> dict:
+    """One lap with the compiled firmware, the operator's stick at deflection stick. Returns
+    rectangle.lap_figures of its path (sampled every control step from the release), the
+    telemetry's longest step times, and the serial text."""
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} must be one of {sorted(MODES)}")
+    if not rock.STICK_DEAD_ZONE <= stick <= rock.STICK_FULL:
+        raise ValueError(f"stick={stick!r} must be in [{rock.STICK_DEAD_ZONE}, {rock.STICK_FULL}] "
+                         "(below the dead zone the robot holds action 0 and never laps)")
     s = sitl.Sitl()
     env = rock.RockEnv(coast_steps=0, command_period_s=None, max_lean_deg=0.0,
                        episode_s=time_limit_s)
-    operator, lap = tape_operator(MODES[mode][0])
+    operator, lap = tape_operator(MODES[mode][0], stick)
     station = sitl.Station(seed=seed)
     try:
         env.reset(seed=seed, options={"position": rectangle.CORNERS[0], "yaw": 0.0,
@@ -60,7 +66,7 @@ def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None)
     passed = int(np.searchsorted(rectangle.EDGE_START_M[1:], lap["progress"], side="right"))
     result = rectangle.lap_figures(path, lap["completed"], len(path) * env.params.control_period_s,
                                    passed, {"controller": f"firmware {mode}",
-                                            "seed": seed})
+                                            "seed": seed, "stick": stick})
     heard = [fields for _, fields in station.heard[1:]]      # the first reports the boot
     result.update({f"median_{k}": int(np.median([f[k] for f in heard])) for k in
                    ("sense_us", "loop_us", "inference_us")})
@@ -87,16 +93,17 @@ FIRMWARE_SHOWN = ("median_sense_us", "median_loop_us", "median_inference_us", "l
                   "overruns", "reboots")
 
 
-def compare(modes=("projection", "policy"), seeds=(0, 1, 2), time_limit_s=120.0) -> list:
+def compare(modes=("projection", "policy"), seeds=(0, 1, 2), time_limit_s=120.0,
+            stick=rock.STICK_FULL) -> list:
     """Each mode's lap with the firmware and in Python, per seed, printed one line each, then
     how many laps each completed and their times."""
     rows = []
     for mode in modes:
         for seed in seeds:
-            firmware_lap = run(mode, seed, time_limit_s)
+            firmware_lap = run(mode, seed, time_limit_s, stick=stick)
             with contextlib.redirect_stdout(io.StringIO()):      # printed below, as a row
                 python_lap = rectangle.run(MODES[mode][1], seed=seed, plot=False,
-                                           time_limit_s=time_limit_s)
+                                           time_limit_s=time_limit_s, stick=stick)
             python_lap["seed"] = seed
             for lap in (firmware_lap, python_lap):
                 print({key: lap.get(key) for key in SHOWN + (FIRMWARE_SHOWN if lap is
@@ -117,5 +124,8 @@ if __name__ == "__main__":
     parser.add_argument("--modes", nargs="+", default=["projection", "policy"],
                         choices=sorted(MODES))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--stick", type=float, default=rock.STICK_FULL,
+                        help=f"the stick's deflection: {rock.STICK_PRECISE} the precise gait, "
+                             f"{rock.STICK_FULL} the fast one")
     args = parser.parse_args()
-    compare(args.modes, args.seeds)
+    compare(args.modes, args.seeds, stick=args.stick)

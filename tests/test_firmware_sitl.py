@@ -29,8 +29,10 @@ def reset(env, seed=0):
                                          "command": (1.0, 0.0)})
 
 
-def drive(seconds, events=(), setup=None, battery_v=None, hold=True, station=None):
-    """The sketch in projection mode towards +x for seconds; setup(sitl) before boot."""
+def drive(seconds, events=(), setup=None, battery_v=None, hold=True, station=None,
+          operator=lambda p, t: (sitl.PROJECTION, (1.0, 0.0))):
+    """The sketch for seconds, by default in projection mode at full stick towards +x;
+    setup(sitl) before boot."""
     s = sitl.Sitl()
     if setup:
         setup(s)
@@ -39,7 +41,7 @@ def drive(seconds, events=(), setup=None, battery_v=None, hold=True, station=Non
     station = station or sitl.Station()
     try:
         log = sitl.cosimulate(env, s, station, seconds, battery_v=battery_v, hold=hold,
-                              operator=lambda p, t: (sitl.PROJECTION, (1.0, 0.0)), events=events)
+                              operator=operator, events=events)
     finally:
         env.close()
     driving = ~np.isnan(log["volts"])
@@ -95,6 +97,108 @@ def test_policy_mode_actions_are_the_python_int8_models_on_the_firmwares_observa
         assert abs(model(obs)[0] - fields["action"]) <= model.output_scale + 1e-6
         compared += 1
     assert compared >= 5
+
+
+MODE_NAMES = {sitl.PROJECTION: "projection", sitl.POLICY: "policy"}
+CENTRED = 0x80                          # rock_core.h's ROCK_FLAG_CENTRED
+
+
+def step_of_check(mode, checks):
+    """For each physics check (3 ms apart from t = 0, the sketch run 1.5 ms past it), the control
+    step whose voltage the module holds then: a step starts on every 4th check and its voltage
+    arrives robot.firmware_delay_s (weights in flash, as rock.ino keeps them) after its start."""
+    delay_ms = robot.firmware_delay_s(MODE_NAMES[mode], "flash") * 1e3
+    first = math.ceil((delay_ms - 1.5) / 3)                 # the first check that sees it
+    return (np.arange(checks) - first) // 4
+
+
+@pytest.mark.parametrize("mode", [sitl.PROJECTION, sitl.POLICY])
+def test_a_centred_stick_holds_target_velocity_zero_within_one_step(mode):
+    # The operator lets go of the stick at 1.0 s: the station sends (0, 0), and the first step
+    # that starts after the packet arrives holds action 0 as RockEnv does: the velocity loop with
+    # target 0, V = clip(-kv w) from the step's own motor velocity (not coast, which would let the
+    # pendulum swing), in telemetry action 0 and the centred flag.
+    release_s, params = 1.0, rock.RockParams()
+    s, log, driving, station = drive(1.5, operator=lambda p, t: (
+        mode, (0.0, 0.0) if t >= release_s else (1.0, 0.0)))
+    start, t, volts = log["start_us"], log["check_t_s"], log["volts"]
+    arrived_s = (min(at for at, packet in station.deliveries if packet[4:8] == bytes(4))
+                 - start) * 1e-6
+    assert release_s <= arrived_s <= release_s + 0.020 + 0.001 + 0.003      # the next station tick
+    step = step_of_check(mode, len(t))
+    velocity = log["sensors"][:, sitl.SENSORS.index("motor_velocity")]
+    target_zero = np.clip(-params.velocity_gain_v_per_rad_s * velocity[np.maximum(4 * step, 0)],
+                          -params.voltage_limit_v, params.voltage_limit_v)
+    gap = np.abs(volts - target_zero)
+    # A step starts within 12 ms of the packet's arrival and its voltage is in firmware_delay_s
+    # later: from then on every check holds target 0.
+    held = t >= arrived_s + PERIOD_S + robot.firmware_delay_s(MODE_NAMES[mode], "flash")
+    assert driving[held].all() and gap[held].max() < 1e-4, gap[held].max()
+    assert gap[(t > 0.5) & (t < release_s)].max() > 0.5                   # the controller drove
+    heard = [(at, f) for at, f in station.heard if f["mode"] == mode]
+    after = [f for at, f in heard if (at - start) * 1e-6 >= arrived_s + PERIOD_S]
+    before = [f for at, f in heard if 0.5 < (at - start) * 1e-6 < release_s]
+    assert after and all(f["action"] == 0.0 and f["flags"] == CENTRED for f in after)
+    assert before and not any(f["flags"] & CENTRED or f["action"] == 0.0 for f in before)
+    if mode == sitl.POLICY:      # the observation holds the last command, as RockEnv.set_command
+        import deploy
+        model = deploy.Int8Policy(deploy.SHIPPED_MODEL)
+        full_x = deploy.quantize(np.array([1.0, 0.0]), model.input_scale, model.input_zero_point)
+        late = [q for at, q, _ in s.inferences if (at - start) * 1e-6 > arrived_s + PERIOD_S]
+        columns = [rock.OBS_INDEX["command_x"], rock.OBS_INDEX["command_y"]]
+        assert late and all(np.array_equal(q[columns], full_x) for q in late)
+
+
+@pytest.mark.parametrize("deflection", [0.75, 0.3])
+def test_a_non_unit_stick_reaches_the_policy_as_rock_stick_command_gives_it(deflection):
+    # The stick at 0.75 (between the gaits: the command keeps its length) and 0.3 (below the
+    # precise gait: the command's length is 0.5), towards (0.6, 0.8). Every inference input of the
+    # sketch is rock.observation_frame's three newest frames, built from the sensors the world
+    # read at those steps' starts, quantised as deploy.quantize does: the command exactly, the
+    # rest within one int8 step (float32 against float64).
+    import deploy
+    model = deploy.Int8Policy(deploy.SHIPPED_MODEL)
+    s, log, _, station = drive(1.0, setup=lambda s: s.set("imu_quantize", 0),
+                               operator=lambda p, t: (sitl.POLICY, (0.6 * deflection,
+                                                                    0.8 * deflection)))
+    stick = np.frombuffer(station.sent[-1][4:8], "<i2") / 32767        # as the packet carries it
+    command = robot.stick_command(stick)
+    assert np.linalg.norm(command) == pytest.approx(max(deflection, rock.STICK_PRECISE), abs=1e-4)
+    start, sensors = log["start_us"], log["sensors"]
+    inputs, actions = {}, {}                   # step -> its int8 input, its action (float32)
+    for at, q, output in s.inferences:
+        if at < start:
+            continue                                        # setup()'s self-test of the model
+        n = (at - start) // 12_000
+        inputs[n] = q
+        actions[n] = np.clip(np.float32(output - model.output_zero_point) *
+                             np.float32(model.output_scale), -1, 1)
+
+    def frame(n):
+        w, x, y, z, *gyro, angle, velocity = sensors[4 * n].astype(float)
+        return robot.observation_frame(float(actions.get(n - 1, 0.0)), command, (x, y, z, w),
+                                       gyro, angle, velocity)
+
+    def w_z(n):
+        w, x, y, z = sensors[4 * n][:4].astype(float)
+        return 1 - 2 * (x * x + y * y)
+
+    columns = [h * len(rock.OBS_SPEC) + rock.OBS_INDEX[name] for h in range(rock.OBS_HISTORY)
+               for name in ("command_x", "command_y")]
+    compared, off_by_one, last = 0, 0, None
+    for n, q in inputs.items():
+        frames = [n, n - 1, n - 2]
+        if not all(m in inputs for m in frames[1:]) or min(abs(w_z(m)) for m in frames) < 1e-3:
+            continue        # a frame from before policy mode, or eq. (2)'s branch by rounding
+        expected = deploy.quantize(np.concatenate([frame(m) for m in frames]), model.input_scale,
+                                   model.input_zero_point).astype(int)
+        assert np.array_equal(q[columns], expected[columns]), (n, q[columns], expected[columns])
+        assert np.abs(q.astype(int) - expected).max() <= 1, n
+        compared, off_by_one, last = compared + 1, off_by_one + int((q != expected).sum()), q
+    assert compared >= 40 and off_by_one <= 0.01 * compared * rock.OBS_SIZE, (compared, off_by_one)
+    unit = deploy.quantize(np.tile(command / np.linalg.norm(command), 3), model.input_scale,
+                           model.input_zero_point)
+    assert not np.array_equal(unit, last[columns])        # a normalised command would not pass
 
 
 def test_imu_absent_at_boot_coasts_and_says_why():
