@@ -28,9 +28,9 @@ import shell
 @dataclass
 class TrainConfig:
     """PPO for RockEnv; the defaults are the authors' settings where the paper gives them."""
-    total_steps: int = 1_200_000
-    """Environment steps in all (the authors: 52-180 million on a GPU); 1.2 M take about 9 minutes
-    on 2 cores, 0.5-5 million are worth a try."""
+    total_steps: int = 1_050_000
+    """Environment steps in all (the authors: 52-180 million on a GPU); 1.05 M take about 9
+    minutes on 2 idle cores, 0.5-5 million are worth a try."""
     num_envs: int = 32
     """Robots simulated in parallel; 16-64. More: steadier gradients, fewer updates per step."""
     num_workers: int = 2
