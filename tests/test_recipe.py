@@ -93,8 +93,18 @@ def test_imitation_weight_falls_linearly_to_its_end_fraction():
     assert recipe.imitation_weight(config, 0, 1) == 2.0  # one iteration
 
 
+def test_the_stick_weights_the_imitation_from_the_commands_length():
+    obs = np.zeros((4, rock.OBS_SIZE), np.float32)
+    cx, cy = rock.OBS_INDEX["command_x"], rock.OBS_INDEX["command_y"]
+    obs[:, [cx, cy]] = [[0.5, 0.0], [0.0, -0.75], [0.6, 0.8], [0.3, 0.4]]   # lengths .5 .75 1 .5
+    # gait 0, 0.5, 1, 0: weight 1 - (1 - 0.2) x gait = 1, 0.6, 0.2, 1
+    assert np.allclose(recipe.stick_weights(obs, 0.2), [1.0, 0.6, 0.2, 1.0])
+    assert np.allclose(recipe.stick_weights(obs, 0.0), [1.0, 0.5, 0.0, 1.0])
+    assert np.all(recipe.stick_weights(obs, 1.0) == 1.0)       # the default: the same everywhere
+
+
 @pytest.mark.parametrize("field, value", [("imitation_end", 1.5), ("teacher_ramp_rad", -0.1),
-                                          ("warm_start_steps", -1)])
+                                          ("warm_start_steps", -1), ("imitation_full_stick", 2)])
 def test_bad_recipe_values_name_the_field_and_its_range(field, value):
     with pytest.raises(
         ValueError, match=rf"RecipeConfig\.{field} = .* outside the allowed range \["
