@@ -6,9 +6,11 @@
 Read it as a diff against train.py, which it reaches only through train.Extension:
   * warm_start: the robots are driven by the teacher (plus action noise) for warm_start_steps, and
     the actor is fitted to the teacher's clean actions (behaviour cloning) before PPO starts;
-  * minibatch_loss: + imitation_coef x mean (clip(actor mean) - teacher action)^2 on the rollout's
-    own states (behaviour-regularised PPO, as DAPG does with demonstrations), its weight falling
-    linearly to imitation_end by the last iteration;
+  * minibatch_loss: + imitation_coef x mean (w(s) (clip(actor mean) - teacher action)^2) on the
+    rollout's own states (behaviour-regularised PPO, as DAPG does with demonstrations), its weight
+    falling linearly to imitation_end by the last iteration; w(s), from each sample's command
+    length (the stick), is 1 unless imitation_full_stick < 1 (stick_weights; the warm start
+    clones the teacher at every deflection alike);
     and for the first critic_warmup_iterations only the critic learns (the actor keeps its cloning).
 The teacher is rock.ProjectionController with its jump from +1 to -1 at an angle error of +-pi made
 a ramp teacher_ramp_rad wide: a network that imitates the jump grows a slope so steep that the int8

@@ -230,10 +230,11 @@ def unit_command(direction) -> np.ndarray:
 
 
 STICK_DEAD_ZONE = 0.1
-"""A stick deflected less than this is centred: the robot coasts (action 0)."""
+"""A stick deflected less than this is centred: the action is held at 0 (the authors' coasting:
+target velocity 0, not a free-wheeling motor)."""
 STICK_PRECISE = 0.5
-"""The precise gait's deflection: the course kept as the projection controller keeps it. From the
-dead zone up to here the command's length is this."""
+"""The precise gait's deflection (for a policy trained with both gaits: the course kept as the
+projection controller keeps it). From the dead zone up to here the command's length is this."""
 STICK_FULL = 1.0
 """The fast gait's deflection: the authors' task, speed along the command."""
 
@@ -262,7 +263,8 @@ def stick(direction, deflection=STICK_FULL) -> np.ndarray:
 
 
 def gait(command) -> np.ndarray:
-    """Where a command (N, 2) or (2,) is between the gaits: 0 at STICK_PRECISE, 1 at STICK_FULL."""
+    """Where a command (N, 2) or (2,) is between the two gaits, from its length: 0 at
+    STICK_PRECISE (the precise gait), 1 at STICK_FULL (the fast one), linear between."""
     length = np.linalg.norm(np.asarray(command, dtype=float), axis=-1)
     return np.clip((length - STICK_PRECISE) / (STICK_FULL - STICK_PRECISE), 0.0, 1.0)
 

@@ -26,8 +26,8 @@ from robot import (ACTION_SCALE_RAD_S, DRIFT_TIME_S, OBS_HISTORY, OBS_INDEX,  # 
                    OBS_SCALES, OBS_SIZE, OBS_SPEC, REWARD_WEIGHTS, JumpManeuver,
                    ProjectionController, RockParams, motor_torque, observation_frame,
                    projection_angle, projection_error, quat_from_matrix, reward_terms,
-                   reward_weights, rotation_matrix, unit_command, volts_torque, STICK_DEAD_ZONE,
-                   STICK_FULL, STICK_PRECISE, gait, stick, stick_command)
+                   reward_weights, rotation_matrix, unit_command, volts_torque,
+                   STICK_DEAD_ZONE, STICK_FULL, STICK_PRECISE, gait, stick, stick_command)
 
 
 @dataclass
@@ -53,12 +53,13 @@ class TaskConfig:
     coast_steps: int = 100
     """Of every coast_period steps, the first coast_steps force the action to 0; 0: off."""
     coast_period: int = 400
-    stick: tuple = (1.0, 1.0)
-    """Range of the stick's deflection, drawn (uniform) with each new random direction: (1, 1) is
-    full stick, the authors' task; (STICK_PRECISE, 1) trains both gaits."""
     coast_random_phase: bool = True
     """Each episode starts at a random point of the coasting period, so parallel robots coast at
     different times and every rollout mixes coasting and acting; False: each starts coasting."""
+    stick_range: tuple = (1.0, 1.0)
+    """Range of the stick's deflection (the command's length), drawn (uniform) with each new
+    random direction or waypoint: (1, 1) is full stick, the authors' task; (STICK_PRECISE, 1)
+    covers both gaits."""
     max_lean_deg: float = 90.0
     """Reset: the body leans 0..this about a random horizontal axis from lying on its side."""
     terrain_size_m: float = 5.0
@@ -81,7 +82,7 @@ class TaskConfig:
                              f"{sorted(REWARD_WEIGHTS)}")
         for name, (low, high) in (("command_period_s", (0.012, 1e5)),
                                   ("terrain_height_m", (0.0, 1.0)),
-                                  ("stick", (STICK_PRECISE, STICK_FULL))):
+                                  ("stick_range", (STICK_PRECISE, STICK_FULL))):
             value = getattr(self, name)
             if value is not None and not (len(value) == 2 and low <= value[0] <= value[1] <= high):
                 raise ValueError(f"TaskConfig.{name} = {value!r} must be (low, high) with "
@@ -105,7 +106,9 @@ class State(NamedTuple):
 
 class RockEnv(gymnasium.Env):
     """Observation: OBS_SIZE values in [-1, 1] (OBS_SPEC x OBS_HISTORY). Action: target motor
-    velocity / 21 rad/s. Keyword arguments beyond params and task set TaskConfig fields."""
+    velocity / 21 rad/s. Keyword arguments beyond params and task set TaskConfig fields.
+    RockEnv.command is the command the policy sees (direction x the stick's deflection);
+    info["command"] is the unit direction the step's action saw, info["deflection"] its length."""
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 83}
 
     def __init__(self, render_mode=None, params: RockParams | None = None,
@@ -287,8 +290,9 @@ class RockEnv(gymnasium.Env):
         return self.deflection * self.direction
 
     def _draw_deflection(self, rng):
-        """A new deflection from TaskConfig.stick with a new direction (a fixed one: no draw)."""
-        low, high = self.task.stick
+        """A new deflection from TaskConfig.stick_range with a new direction (low == high: no
+        draw, so the random stream is the one without a stick)."""
+        low, high = self.task.stick_range
         self.deflection = float(rng.uniform(low, high)) if low < high else float(low)
 
     def _command_interval(self, rng):
@@ -354,8 +358,10 @@ class RockEnv(gymnasium.Env):
 
     def set_command(self, vector):
         """The operator's stick (rock.stick(direction, deflection)): a direction and a deflection
-        0-1. Inside STICK_DEAD_ZONE the robot coasts; from there to STICK_PRECISE it takes the
-        precise gait; from STICK_PRECISE to STICK_FULL the policy blends towards the fast gait."""
+        0-1, the command the policy sees being stick_command's. Inside STICK_DEAD_ZONE the action
+        is held at 0 (the authors' coasting; the last command stays in the observation); a policy
+        trained with both gaits (docs/concepts/the_stick.md) is precise from there to
+        STICK_PRECISE and blends towards its fast gait up to STICK_FULL."""
         command = stick_command(vector)
         self.centred = command is None
         if command is not None:
@@ -526,7 +532,8 @@ def _check_reset_options(options):
             raise ValueError(f"reset position {options['position']!r} must be a finite (x, y) "
                              "in metres")
     for name in ("yaw", "motor_angle"):
-        if name in options and not math.isfinite(float(options[name])):
+        if name in options and not (isinstance(options[name], (int, float, np.number))
+                                    and math.isfinite(options[name])):
             raise ValueError(f"reset {name}={options[name]!r} must be a finite angle in radians")
 
 

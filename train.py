@@ -45,8 +45,9 @@ class TrainConfig:
     coast: bool = True
     """Force the action to 0 for 100 of every 400 steps, as the authors trained."""
     gaits: bool = False
-    """Both gaits: each new command's stick deflection drawn from rock.STICK_PRECISE to 1 (the
-    command's length); False: full stick, the authors' task."""
+    """Each new command's stick deflection drawn from rock.STICK_PRECISE to 1 (the command's
+    length); False: full stick, the authors' task. The reward ignores the length: two gaits need
+    recipe.py's --imitation-full-stick below 1 (docs/concepts/the_stick.md)."""
     randomize: bool = True
     """Domain randomisation (friction, masses, centres of mass, velocity-loop gain)."""
     reward: str = ""
@@ -180,7 +181,7 @@ def robot_specs(config: TrainConfig, seed_offset: int = 0) -> list:
     return [({"terrain": terrains[i % len(terrains)], "command_mode": modes[i % len(modes)],
               "randomize": config.randomize, "reward_weights": robot.reward_weights(config.reward),
               **({} if config.coast else {"coast_steps": 0}),
-              **({"stick": (robot.STICK_PRECISE, robot.STICK_FULL)} if config.gaits else {})},
+              **({"stick_range": (robot.STICK_PRECISE, robot.STICK_FULL)} if config.gaits else {})},
              config.seed + 1000 * i + seed_offset)
             for i in range(config.num_envs)]
 

@@ -41,7 +41,7 @@ def evaluate_tracking(controller, episodes: int = 10, seed: int = HELD_OUT_SEED,
     if not (isinstance(episodes, int) and episodes >= 1):
         raise ValueError(f"episodes={episodes!r} must be an integer >= 1")
     env = rock.RockEnv(params=params, terrain=terrain, randomize=randomize, coast_steps=0,
-                       episode_s=episode_s, stick=(stick, stick))
+                       episode_s=episode_s, stick_range=(stick, stick))
     along, heading, within, moving, per_episode, per_episode_heading = [], [], [], [], [], []
     try:
         for episode in range(episodes):

@@ -5,7 +5,7 @@ projection controller, or the int8 model in the host's TFLite Micro).
 
     python examples/firmware_loop.py                          # both modes, seeds 0 1 2
     python examples/firmware_loop.py --modes policy --seeds 0 1 2 3 4 5 6 7 8 9
-    python examples/firmware_loop.py --modes policy --stick 0.5      # the precise gait
+    python examples/firmware_loop.py --modes policy --stick 0.5      # at the precise stick
 
 In policy mode the weights are read from flash (firmware/README.md, "Where the model lives"):
 the budget's 6.5 ms of inference (robot.FIRMWARE_BUDGET_US) puts the voltage about 10 ms into the
@@ -27,7 +27,7 @@ MODES = {"projection": (sitl.PROJECTION, "projection"), "policy": (sitl.POLICY, 
 
 
 def tape_operator(mode, stick=rock.STICK_FULL):
-    """The person at the station (rectangle.py's tape operator): the stick deflected by stick
+    """The person at the station (rectangle.py's tape operator): the stick at deflection stick
     towards the tape point LOOKAHEAD_M beyond the robot's progress, which never decreases."""
     state = {"progress": 0.0, "completed": False}
 
@@ -47,9 +47,9 @@ def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None,
     telemetry's longest step times, and the serial text."""
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} must be one of {sorted(MODES)}")
-    if not rock.STICK_DEAD_ZONE <= stick <= rock.STICK_FULL:
-        raise ValueError(f"stick={stick!r} must be in [{rock.STICK_DEAD_ZONE}, {rock.STICK_FULL}] "
-                         "(below the dead zone the robot holds action 0 and never laps)")
+    if not rock.STICK_PRECISE <= stick <= rock.STICK_FULL:
+        raise ValueError(f"stick={stick!r} must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}] "
+                         "(below it the command is the precise stick's)")
     s = sitl.Sitl()
     env = rock.RockEnv(coast_steps=0, command_period_s=None, max_lean_deg=0.0,
                        episode_s=time_limit_s)
@@ -128,4 +128,6 @@ if __name__ == "__main__":
                         help=f"the stick's deflection: {rock.STICK_PRECISE} the precise gait, "
                              f"{rock.STICK_FULL} the fast one")
     args = parser.parse_args()
+    if not rock.STICK_PRECISE <= args.stick <= rock.STICK_FULL:
+        parser.error(f"--stick {args.stick}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
     compare(args.modes, args.seeds, stick=args.stick)

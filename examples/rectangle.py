@@ -103,9 +103,10 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
     its file."""
     if operator not in ("tape", "corners"):
         raise ValueError(f"operator={operator!r} must be 'tape' or 'corners'")
-    if not rock.STICK_DEAD_ZONE <= stick <= rock.STICK_FULL:
-        raise ValueError(f"stick={stick!r} must be in [{rock.STICK_DEAD_ZONE}, {rock.STICK_FULL}] "
-                         "(below the dead zone the robot coasts and never laps)")
+    if not rock.STICK_PRECISE <= stick <= rock.STICK_FULL:
+        raise ValueError(f"stick={stick!r} must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}] "
+                         "(below it the command is the precise stick's; in the dead zone the "
+                         "robot holds still)")
     name = controller if isinstance(controller, str) else type(controller).__name__
     controller = make_controller(controller)
     env = rock.RockEnv(terrain=terrain, randomize=randomize, coast_steps=0, command_period_s=None,
@@ -179,6 +180,8 @@ if __name__ == "__main__":
                         help=f"the stick's deflection: {rock.STICK_PRECISE} the precise gait, "
                         f"{rock.STICK_FULL} (default) the fast one")
     args = parser.parse_args()
+    if not rock.STICK_PRECISE <= args.stick <= rock.STICK_FULL:
+        parser.error(f"--stick {args.stick}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
     examples.script_backend()
     run(args.controller, args.terrain, seed=args.seed, operator=args.operator,
         lookahead_m=args.lookahead, stick=args.stick,

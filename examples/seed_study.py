@@ -8,7 +8,8 @@ Seed k trains into runs/seed_study/seed_k (a finished run is not trained again) 
 compare.py: rough ground with DR, paired with the projection controller on held-out episodes from
 --first-seed (robot i of a run is first reset with seed + 1000 i, so 200001 on is clear of every
 run here), and the rectangle on flat ground (seeds 0-4) with both operators. The table goes to
-runs/seed_study/table.md.
+runs/seed_study/table.md. --sticks 0.5,1 scores each seed at the precise stick and at full stick
+(compare.py --stick) for a policy trained with both gaits.
 """
 import argparse
 import functools
@@ -100,18 +101,18 @@ if __name__ == "__main__":
     parser.add_argument("--first-seed", type=int, default=compare.HELD_OUT_SEED,
                         help=f"first held-out episode (default {compare.HELD_OUT_SEED})")
     parser.add_argument("--out-dir", default="runs/seed_study")
-    parser.add_argument("--stick", default=str(rock.STICK_FULL),
+    parser.add_argument("--sticks", default=str(rock.STICK_FULL),
                         help="comma-separated stick deflections to score each seed at, from "
                         f"{rock.STICK_PRECISE} to {rock.STICK_FULL} (default {rock.STICK_FULL})")
     parser.add_argument("train_args", nargs=argparse.REMAINDER, help="-- then the training flags")
     args = parser.parse_args()
     try:
-        sticks = tuple(float(s) for s in args.stick.split(","))
+        sticks = tuple(float(s) for s in args.sticks.split(","))
     except ValueError:
-        parser.error(f"--stick {args.stick!r}: comma-separated numbers")
+        parser.error(f"--sticks {args.sticks!r}: comma-separated numbers")
     for s in sticks:
         if not rock.STICK_PRECISE <= s <= rock.STICK_FULL:
-            parser.error(f"--stick {s}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
+            parser.error(f"--sticks {s}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
     flags = args.train_args[1:] if args.train_args[:1] == ["--"] else args.train_args
     os.makedirs(args.out_dir, exist_ok=True)
     run(flags, range(args.seed, args.seed + args.seeds), args.recipe, args.episodes,

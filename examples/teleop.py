@@ -3,8 +3,10 @@
     python examples/teleop.py     # arrows: direction | f: full <-> precise stick | c: centre
                                   # (coast) | p: projection <-> policy | j: jump | r | q
 
-The stick starts at rock.STICK_PRECISE (the precise gait); f toggles full stick (the fast gait),
-c centres it (the robot coasts until an arrow is pressed). The camera follows the robot; the green
+The stick starts at full deflection (rock.STICK_FULL); f toggles it between full and
+rock.STICK_PRECISE (a policy trained with both gaits, docs/concepts/the_stick.md, then keeps the
+course closely; the shipped policy was trained at full stick), c centres it (action 0 until an
+arrow or f is pressed; f from centred gives full stick). The camera follows the robot; the green
 line is the command the policy sees (its length the deflection).
 """
 
@@ -42,7 +44,7 @@ def stick_from_keys(keys: dict, direction, deflection) -> tuple:
 
 def direction_from_keys(keys: dict, current) -> np.ndarray:
     """The arrows held down, added up (two give a diagonal); none held, or opposite ones, keep
-    the current one."""
+    the current one (None when current is None)."""
     total = np.zeros(2)
     for key, vector in ARROWS.items():
         if keys.get(key, 0) & p.KEY_IS_DOWN:
@@ -78,7 +80,7 @@ def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
     names = list(controllers)
     active = 0
     jump = rock.JumpManeuver()
-    direction, deflection = np.array([1.0, 0.0]), rock.STICK_PRECISE
+    direction, deflection = np.array([1.0, 0.0]), rock.STICK_FULL
     obs, info = env.reset(seed=seed, options={"yaw": 0.0, "command": deflection * direction})
     line, path = -1, [info["position"][:2]]
     print(__doc__)
@@ -92,7 +94,7 @@ def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
             if ord("q") in triggered:
                 break
             if ord("r") in triggered:
-                direction, deflection = np.array([1.0, 0.0]), rock.STICK_PRECISE
+                direction, deflection = np.array([1.0, 0.0]), rock.STICK_FULL
                 obs, info = env.reset(options={"yaw": 0.0, "command": deflection * direction})
             if ord("p") in triggered:
                 active = (active + 1) % len(names)

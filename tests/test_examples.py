@@ -101,17 +101,21 @@ def test_smoke_gaits(tmp_path):
 
 def test_a_fixed_stick_meets_the_same_episodes_as_full_stick():
     from examples import compare
-    # no deflection drawn: the same commands (directions) at any fixed stick, so stick settings
-    # pair episode by episode; the controller steers by direction alone
-    full, half = (rock.RockEnv(terrain="flat", stick=(s, s)) for s in (1.0, 0.5))
+    # no deflection drawn: the same commands (directions) at any fixed stick as with no deflection
+    # ever drawn, so stick settings pair episode by episode; the controller steers by direction
+    never, half = (rock.RockEnv(terrain="flat", stick_range=(s, s)) for s in (1.0, 0.5))
+    never._draw_deflection = lambda rng: None                   # a stream with no draw for it
     try:
-        for env in (full, half):
+        for env in (never, half):
             env.reset(seed=7)
+        changes = 0
         for _ in range(600):
-            a, b = full.step([0.0])[4], half.step([0.0])[4]
+            a, b = never.step([0.0])[4], half.step([0.0])[4]
             assert np.array_equal(a["command"], b["command"]) and b["deflection"] == 0.5
+            changes += not np.array_equal(a["command"], never.direction)
+        assert changes >= 1                                     # 7.2 s: the command did change
     finally:
-        full.close(), half.close()
+        never.close(), half.close()
     assert compare.evaluate_tracking(rock.ProjectionController(), episodes=1, stick=0.5,
                                      terrain="flat")["samples"] > 0
 

@@ -103,6 +103,22 @@ def test_the_stick_weights_the_imitation_from_the_commands_length():
     assert np.all(recipe.stick_weights(obs, 1.0) == 1.0)       # the default: the same everywhere
 
 
+def test_at_full_stick_with_imitation_full_stick_0_the_loss_is_ppos_alone():
+    torch.manual_seed(0)
+    obs = torch.zeros(8, rock.OBS_SIZE)
+    obs[:, rock.OBS_INDEX["command_x"]] = 1.0                             # full stick, along x
+    obs[:, rock.OBS_INDEX["sin_projection_angle"]] = 1.0                  # theta = pi/2, q = 0:
+    obs[:, rock.OBS_INDEX["cos_motor_angle"]] = 1.0                       # the teacher says +1
+    batch, mean, ppo = {"obs": obs}, torch.zeros(8, 1), torch.tensor(0.25)
+    loss = {}
+    for full_stick in (0.0, 1.0):
+        config = recipe.RecipeConfig(imitation_coef=2.0, imitation_full_stick=full_stick)
+        extension = recipe.Recipe(config, train.TrainConfig(total_steps=1000))
+        loss[full_stick], _ = extension.minibatch_loss(ppo, mean, None, batch, 0, 10)
+    assert float(loss[0.0]) == 0.25                                       # PPO's loss, untouched
+    assert float(loss[1.0]) == pytest.approx(0.25 + 2.0 * 1.0)            # + 2 x (0 - 1)^2
+
+
 @pytest.mark.parametrize("field, value", [("imitation_end", 1.5), ("teacher_ramp_rad", -0.1),
                                           ("warm_start_steps", -1), ("imitation_full_stick", 2)])
 def test_bad_recipe_values_name_the_field_and_its_range(field, value):

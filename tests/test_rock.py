@@ -498,7 +498,7 @@ def test_each_episode_starts_at_a_random_point_of_the_coasting_period():
         env.close()
 
 
-def test_the_stick_sets_direction_and_gait_and_a_centred_stick_coasts():
+def test_the_stick_sets_direction_and_gait_and_a_centred_stick_holds_action_0():
     assert rock.stick_command((0.05, 0.0)) is None                            # the dead zone
     assert np.allclose(rock.stick_command((0.0, 0.2)), (0.0, rock.STICK_PRECISE))  # precise gait
     assert np.allclose(rock.stick_command((0.45, -0.6)), (0.45, -0.6))        # length 0.75 kept
@@ -512,15 +512,23 @@ def test_the_stick_sets_direction_and_gait_and_a_centred_stick_coasts():
         _, _, _, _, info = env.step([1.0])
         assert not info["coasting"] and env.last_action == 1.0
         env.set_command((0.0, 0.0))                                             # centred: coast
-        _, _, _, _, info = env.step([1.0])
+        obs, _, _, _, info = env.step([1.0])
         assert info["coasting"] and env.last_action == 0.0
         assert np.allclose(info["command"], (0.0, 1.0))                         # direction kept
+        assert np.allclose(obs[[rock.OBS_INDEX["command_x"], rock.OBS_INDEX["command_y"]]],
+                           (0.0, 0.75))                              # and the policy's command
+        env.set_command(rock.stick((1.0, 0.0), 0.3))                            # precise gait
+        assert np.allclose(env.command, (rock.STICK_PRECISE, 0.0)) and not env.centred
+        _, info = env.reset(seed=1, options={"command": (0.0, 0.0)})            # centred at reset
+        assert env.centred and env.step([1.0])[4]["coasting"]
     finally:
         env.close()
+    with pytest.raises(ValueError, match=r"TaskConfig.stick_range = \(0.3, 1\) must be"):
+        rock.TaskConfig(stick_range=(0.3, 1))
 
 
 def test_training_draws_the_deflection_with_each_new_command():
-    env = rock.RockEnv(terrain="flat", stick=(rock.STICK_PRECISE, rock.STICK_FULL),
+    env = rock.RockEnv(terrain="flat", stick_range=(rock.STICK_PRECISE, rock.STICK_FULL),
                        command_period_s=(0.012, 0.012))
     try:
         env.reset(seed=0)
