@@ -45,9 +45,7 @@ class TrainConfig:
     coast: bool = True
     """Force the action to 0 for 100 of every 400 steps, as the authors trained."""
     gaits: bool = False
-    """Each new command's stick deflection drawn from rock.STICK_PRECISE to 1 (the command's
-    length); False: full stick, the authors' task. The reward ignores the length: two gaits need
-    recipe.py's --imitation-full-stick below 1 (docs/concepts/the_stick.md)."""
+    """Each command's length (the stick) drawn from rock.STICK_PRECISE to 1; see the_stick.md."""
     randomize: bool = True
     """Domain randomisation (friction, masses, centres of mass, velocity-loop gain)."""
     reward: str = ""
@@ -145,8 +143,7 @@ def ppo_loss(mean, log_std, value, actions, old_log_prob, advantages, returns, a
     clipped = torch.min(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages)
     share = acted / acted.sum().clamp(min=1.0)                       # (B,): a mean over acted ones
     surrogate = -(clipped * share).sum()
-    # No value clipping: on returns of magnitude 10-20 a clip of +-0.2 held the critic back, and the
-    # PPO studies found that it does not help (Engstrom et al. 2020, Andrychowicz et al. 2021).
+    # No value clipping: the PPO studies found it does not help (Engstrom 2020, Andrychowicz 2021).
     value_loss = ((value - returns) ** 2).mean()
     entropy = (0.5 + 0.5 * math.log(2 * math.pi) + log_std).sum()
     loss = surrogate + value_coef * value_loss - entropy_coef * entropy
@@ -178,24 +175,21 @@ def robot_specs(config: TrainConfig, seed_offset: int = 0) -> list:
     """(RockEnv keyword arguments, first reset seed) of each robot: terrains and command modes
     given out in turn, robot i seeded with seed + 1000 i + seed_offset (a resume's: new robots)."""
     terrains, modes = config.terrains.split(","), config.command_modes.split(",")
+    low = robot.STICK_PRECISE if config.gaits else 1.0             # the stick's range: [low, 1]
     return [({"terrain": terrains[i % len(terrains)], "command_mode": modes[i % len(modes)],
               "randomize": config.randomize, "reward_weights": robot.reward_weights(config.reward),
-              **({} if config.coast else {"coast_steps": 0}),
-              **({"stick_range": (robot.STICK_PRECISE, robot.STICK_FULL)} if config.gaits else {})},
-             config.seed + 1000 * i + seed_offset)
-            for i in range(config.num_envs)]
+              "stick_range": (low, 1.0), **({} if config.coast else {"coast_steps": 0})},
+             config.seed + 1000 * i + seed_offset) for i in range(config.num_envs)]
 
 
 def collect_rollout(model, envs, obs, steps):
     """steps x num_envs transitions with the stochastic policy; returns (buffer of (T, N) arrays,
     the next observations, returns of the episodes that finished)."""
     configs.set_threads("rollout")
-    n = len(obs)
-    names = ("rewards", "values", "next_values", "terminated", "truncated", "log_prob", "along",
-             "acted")
-    buf = {k: np.zeros((steps, n), np.float32) for k in names}                      # (T, N) each
-    buf["obs"] = np.zeros((steps, n, obs.shape[1]), np.float32)
-    buf["actions"] = np.zeros((steps, n, 1), np.float32)
+    buf = {k: np.zeros((steps, len(obs)), np.float32) for k in ("rewards", "values",
+           "next_values", "terminated", "truncated", "log_prob", "along", "acted")}  # (T, N) each
+    buf["obs"] = np.zeros((steps, *obs.shape), np.float32)                            # (T, N, 45)
+    buf["actions"] = np.zeros((steps, len(obs), 1), np.float32)
     finished_returns = []
     with torch.no_grad():
         for t in range(steps):
