@@ -94,8 +94,8 @@ plt.show()
 # `train.train(TrainConfig(...))` is the whole loop: collect a rollout from every robot, compute
 # advantages, update the network for a few epochs, print one line. Four robots, 64 steps each,
 # three iterations: a few seconds, far too short to learn anything, enough to read the log. The
-# progress line's columns are explained when it starts. A real run is `python train.py
-# --total-steps 600000` (about 7 minutes on two cores).
+# progress line's columns are explained when it starts. A real run is `python train.py` (1.05 M
+# steps, 8-9 minutes on two cores, 1.6-2.0 times the controller's speed on rough ground).
 
 # %%
 config = train.TrainConfig(total_steps=3 * 4 * 64, num_envs=4, num_workers=1, steps_per_env=64,
