@@ -91,11 +91,11 @@ def _plot(points, out_dir) -> dict:
     for p in dial:
         ax.errorbar(p["cross_track_rms_m"], p["velocity_along_m_s"],
                     yerr=p["velocity_standard_error"], fmt="none", ecolor="tab:blue")
-    ax.set_xlabel("rectangle, tape operator: cross-track RMS on flat ground (m)  <- precise")
-    ax.set_ylabel("velocity along the command, rough ground + DR (m/s)  fast ->")
-    ax.set_title("The operator's dial: speed against precision")
+    ax.set_xlabel("rectangle, tape operator: cross-track RMS on flat ground (m)")
+    ax.set_ylabel("v.d on rough ground + DR (m/s)")
+    ax.set_title("The operator's dial: speed (up) against precision (left)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="lower right")
     return {"figure": fig, "plot": examples.save(fig, out_dir, "gaits", "gaits.png")}
 
 
