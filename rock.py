@@ -256,15 +256,12 @@ class RockEnv(gymnasium.Env):
         p.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
         motor_angle = options.get("motor_angle", rng.uniform(-np.pi, np.pi))
         p.resetJointState(self.robot, 0, float(motor_angle), 0.0, physicsClientId=cid)
-        self.deflection, self.centred = 1.0, "command" in options and stick_given is None
+        self.deflection, self.direction, self.centred = 1.0, np.array([1.0, 0.0]), False
         if "command" not in options:
             angle = rng.uniform(-np.pi, np.pi)
             self.direction = np.array([np.cos(angle), np.sin(angle)])
-        elif self.centred:                                  # a centred stick: coast, facing +x
-            self.direction = np.array([1.0, 0.0])
-        else:
-            self.deflection = float(np.hypot(*stick_given))
-            self.direction = stick_given / self.deflection
+        else:                                     # a centred stick at reset: coast, facing +x
+            self._take_stick(stick_given)
         self.steps = 0
         self.next_command_step = self._command_interval(rng)
         self.waypoint = self.tape = None
@@ -362,7 +359,11 @@ class RockEnv(gymnasium.Env):
         is held at 0 (the authors' coasting; the last command stays in the observation); a policy
         trained with both gaits (docs/concepts/the_stick.md) is precise from there to
         STICK_PRECISE and blends towards its fast gait up to STICK_FULL."""
-        command = stick_command(vector)
+        self._take_stick(stick_command(vector))
+
+    def _take_stick(self, command):
+        """stick_command's result as the state: None centres the stick (the command is kept),
+        else its direction and length."""
         self.centred = command is None
         if command is not None:
             self.deflection = float(np.hypot(*command))
