@@ -50,10 +50,11 @@ def _tflm():
 def rollout_observations(controller, episodes=4, seed=20_000,
                          terrains=("rough", "flat")) -> np.ndarray:
     """Observations (N, 45) the controller meets in closed loop: what the int8 model will see on
-    the robot."""
+    the robot (each episode starts at rest and coasts its first 100 steps, as the authors' do)."""
     rows = []
     for k in range(episodes):
-        env = rock.RockEnv(terrain=terrains[k % len(terrains)], randomize=True, coast_steps=100)
+        env = rock.RockEnv(terrain=terrains[k % len(terrains)], randomize=True, coast_steps=100,
+                           coast_random_phase=False)
         obs, _ = env.reset(seed=seed + k)
         if hasattr(controller, "reset"):
             controller.reset()

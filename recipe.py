@@ -43,6 +43,9 @@ class RecipeConfig:
     policy where its advantages are clear. 0: none."""
     imitation_end: float = 1.0
     """The imitation weight at the last iteration as a fraction of imitation_coef (linear); 0-1."""
+    imitation_start: float = 0.0
+    """The fraction of PPO iterations run before the imitation term begins (plain PPO first, so
+    the fast gait is found before the precise one is taught); 0-0.9."""
     imitation_full_stick: float = 1.0
     """A sample's imitation weight at full stick as a fraction of that at rock.STICK_PRECISE
     (linear in the command's length between, robot.gait); 1: the same at every deflection, 0: the
@@ -58,6 +61,7 @@ class RecipeConfig:
             "warm_start_steps": (0, 1e9), "warm_start_noise": (0.0, 2.0),
             "imitation_coef": (0.0, 100.0),
             "imitation_end": (0.0, 1.0), "imitation_full_stick": (0.0, 1.0),
+            "imitation_start": (0.0, 0.9),
             "teacher_ramp_rad": (0.0, np.pi), "critic_warmup_iterations": (0, 1e6)})
 
 
@@ -103,8 +107,10 @@ def behaviour_clone(model, obs, actions, epochs=20, batch=512, lr=1e-3) -> float
 
 def imitation_weight(config: RecipeConfig, iteration: int, iterations: int) -> float:
     """imitation_coef times a linear ramp from 1 at the first iteration (0) to imitation_end at the
-    last."""
+    last; 0 before the fraction imitation_start of the iterations."""
     progress = iteration / max(1, iterations - 1)
+    if progress < config.imitation_start:
+        return 0.0
     return config.imitation_coef * (1.0 - (1.0 - config.imitation_end) * progress)
 
 
@@ -140,12 +146,13 @@ class Recipe(train.Extension):
 
     def minibatch_loss(self, loss, mean, value, batch, iteration, iterations):
         c = self.config
-        if c.imitation_coef:
+        weight = imitation_weight(c, iteration, iterations)
+        if weight:
             teacher = torch.as_tensor(projection_actions(batch["obs"].numpy(), c.teacher_ramp_rad))
             squared = ((mean.clamp(-1, 1) - teacher) ** 2).squeeze(-1)                     # (B,)
             per_sample = torch.as_tensor(stick_weights(batch["obs"].numpy(),
                                                        c.imitation_full_stick))            # (B,)
-            loss = loss + imitation_weight(c, iteration, iterations) * (squared * per_sample).mean()
+            loss = loss + weight * (squared * per_sample).mean()
         if iteration < c.critic_warmup_iterations:  # the critic alone; the actor keeps its cloning
             return self.value_coef * ((value - batch["returns"]) ** 2).mean(), False
         return loss, True

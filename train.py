@@ -29,7 +29,7 @@ import shell
 class TrainConfig:
     """PPO for RockEnv; the defaults are the authors' settings where the paper gives them."""
     total_steps: int = 1_050_000
-    """Environment steps in all (the authors: 52-180 million on a GPU); 1.05 M take about 9
+    """Environment steps in all (the authors: 52-180 million on a GPU); 1.05 M took 7.6-8.6
     minutes on 2 idle cores, 0.5-5 million are worth a try."""
     num_envs: int = 32
     """Robots simulated in parallel; 16-64. More: steadier gradients, fewer updates per step."""
@@ -140,7 +140,7 @@ def ppo_loss(mean, log_std, value, actions, old_log_prob, advantages, returns, a
     nothing), the critic's squared error on every sample (a coasting step still shows what the
     state is worth) and the entropy bonus; (loss, parts with the clip fraction)."""
     ratio = torch.exp(gaussian_log_prob(actions, mean, log_std) - old_log_prob)          # (B,)
-    clipped = torch.min(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages)
+    clipped = torch.min(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages)  # ex. 13
     share = acted / acted.sum().clamp(min=1.0)                       # (B,): a mean over acted ones
     surrogate = -(clipped * share).sum()
     # No value clipping: the PPO studies found it does not help (Engstrom 2020, Andrychowicz 2021).
@@ -232,7 +232,7 @@ def update(model, optimizer, buf, config, extension, iteration, iterations, lr) 
             "advantages": advantages, "returns": returns, "acted": buf["acted"]}
     b = {k: torch.as_tensor(v.reshape(T * N, *v.shape[2:])) for k, v in flat.items()}  # t N + i
     acting = b["advantages"][b["acted"] > 0]               # normalised over the samples that acted
-    if len(acting) > 1:
+    if len(acting) > 1:                              # ex. 13: False leaves them unnormalised
         b["advantages"] = (b["advantages"] - acting.mean()) / (acting.std() + 1e-8)
     with torch.no_grad():
         old_mean, old_std = model.mean(b["obs"]), model.log_std.exp().detach().clone()

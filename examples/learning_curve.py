@@ -5,6 +5,7 @@ explained variance well above 0).
 
     python examples/learning_curve.py runs/ppo/log.csv            # writes runs/learning_curve/*.png
     python examples/learning_curve.py runs/ppo/log.csv --baseline 0.16
+    python examples/learning_curve.py runs/ppo/log.csv --window 200000,300000   # and one line
 
 --baseline draws a speed to beat as a line (for example the projection controller's v.d from
 python examples/compare.py; training rollouts are not the held-out score, so read it as a guide).
@@ -26,6 +27,21 @@ def read_log(path) -> dict:
     if not rows:
         raise ValueError(f"{path} has no iterations yet")
     return {key: [float(row[key]) for row in rows] for key in rows[0]}
+
+
+def summary(log: dict, start=0, end=math.inf) -> dict:
+    """The iterations whose step count is in [start, end]: their mean rollout v.d and the medians
+    of the KL, the clip fraction and the explained variance (one figure per run to compare runs
+    by; a run replays its first steps whatever its total_steps, so a long run's log can be read
+    over a short one's window)."""
+    rows = [i for i, s in enumerate(log["steps"]) if start <= s <= end]
+    if not rows:
+        raise ValueError(f"no iteration of the log lies in steps [{start}, {end}] (the log runs "
+                         f"from {log['steps'][0]:.0f} to {log['steps'][-1]:.0f})")
+    pick = {key: np.array(log[key])[rows] for key in log}
+    return {"iterations": len(rows), "v.d m/s": round(float(pick["velocity_along_m_s"].mean()), 4),
+            **{key: round(float(np.median(pick[key])), 4) for key in
+               ("kl", "clip_fraction", "explained_variance") if key in pick}}
 
 
 def run(log_csv, baseline_m_s=None, out_dir=None) -> dict:
@@ -84,6 +100,11 @@ if __name__ == "__main__":
     parser = examples.cli(__doc__, seed=False)
     parser.add_argument("log_csv", help="a run's log.csv")
     parser.add_argument("--baseline", type=float, default=None, help="a speed to draw, m/s")
+    parser.add_argument("--window", default="", help="START,END steps: print the run's mean v.d "
+                        "and median KL, clip fraction and explained variance there")
     args = parser.parse_args()
+    if args.window:
+        start, end = (float(x) for x in args.window.split(","))
+        print(summary(read_log(args.log_csv), start, end))
     examples.script_backend()
     print(run(args.log_csv, args.baseline, examples.DOCS if args.docs else args.out_dir)["plot"])

@@ -173,6 +173,18 @@ def test_learning_curve_reads_a_training_log(tmp_path):
     assert os.path.exists(out["plot"]) and len(out["log"]["steps"]) == 684
 
 
+def test_learning_curve_summary_reads_a_window_by_hand():
+    from examples import learning_curve
+    log = {"steps": [100, 200, 300, 400], "velocity_along_m_s": [0.0, 0.1, 0.3, 9.0],
+           "kl": [1.0, 0.01, 0.03, 1.0], "clip_fraction": [0, 0.1, 0.2, 0],
+           "explained_variance": [0, 0.5, 0.7, 0]}
+    assert learning_curve.summary(log, 200, 300) == {
+        "iterations": 2, "v.d m/s": 0.2, "kl": 0.02, "clip_fraction": 0.15,
+        "explained_variance": 0.6}
+    with pytest.raises(ValueError, match=r"\[500, 600\].*from 100 to 400"):
+        learning_curve.summary(log, 500, 600)
+
+
 @pytest.mark.parametrize("script", ["rectangle", "compare", "jump", "snapshots", "shell_gallery",
                                     "seed_study",
                                     "shell_sweep", "projection_demo", "teleop", "benchmark",

@@ -78,9 +78,11 @@ for advantage in (1.0, -1.0):
         mean, log_std, action = torch.zeros(1, 1), torch.zeros(1), torch.zeros(1, 1)
         old_log_prob = train.gaussian_log_prob(action, mean, log_std) - math.log(ratio)
         loss, _ = train.ppo_loss(mean, log_std, torch.zeros(1), action, old_log_prob,
-                                 torch.zeros(1), torch.tensor([advantage]), torch.zeros(1),
+                                 torch.tensor([advantage]), torch.zeros(1), torch.ones(1),
                                  clip=0.2, value_coef=0.0, entropy_coef=0.0)
         losses.append(-loss.item())
+    # the objective stops growing at ratio 1 + clip for A > 0, and at 1 - clip for A < 0
+    assert abs(max(losses) - (1.2 if advantage > 0 else -0.8)) < 1e-6, (advantage, max(losses))
     ax.plot(ratios, losses, label=f"A = {advantage:+.0f}")
 ax.axvspan(0.8, 1.2, color="grey", alpha=0.15, label="clip range 0.8 .. 1.2")
 ax.set_xlabel("ratio new / old probability of the action")
@@ -95,7 +97,7 @@ plt.show()
 # advantages, update the network for a few epochs, print one line. Four robots, 64 steps each,
 # three iterations: a few seconds, far too short to learn anything, enough to read the log. The
 # progress line's columns are explained when it starts. A real run is `python train.py` (1.05 M
-# steps, 8-9 minutes on two cores, 1.6-2.0 times the controller's speed on rough ground).
+# steps, 7.6-8.6 minutes on two cores, 1.6-2.0 times the controller's speed on rough ground).
 
 # %%
 config = train.TrainConfig(total_steps=3 * 4 * 64, num_envs=4, num_workers=1, steps_per_env=64,

@@ -37,9 +37,11 @@ from examples import compare, rectangle
 # Rows of `docs/RESULTS.md`, section Training: "Levers tried for one policy that wins on both"
 # (training seed 0 and 600 k steps unless named, 100 paired held-out episodes from seed 200001; the
 # controller there: 0.176 m/s, 0.210 m), the gated imitation's two more seeds, and the plain-PPO
-# seed study (training seeds 0-4, 400 episodes each), all trained by the code of commit f75db9c,
-# before "PPO's fixes" (some of their options have since been removed); the shipped policy, trained
-# after them, from the held-out comparison (400 episodes). The drift=-200 run, which learnt to stand
+# seed study (training seeds 0-4, 400 episodes each), all trained by PPO as it was before "PPO's
+# fixes" (some of their options have since been removed: RESULTS names the code that trains them);
+# beside them plain PPO after the fixes, with the robots coasting at random phases (the seed study
+# "Coasting at random phases": seeds 0-4, 400 episodes each) and the shipped policy, from the
+# held-out comparison (400 episodes). The drift=-200 run, which learnt to stand
 # still (0.006 m/s, no lap), is left out.
 
 # %%
@@ -58,6 +60,7 @@ levers = {                                    # name: (v.d m/s, tape cross-track
     "tape only, cross-track -300": (0.146, 0.460), "tape only, no DR": (0.181, 0.287),
 }
 plain_ppo_seeds = [(0.261, 0.463), (0.173, 1.82), (0.195, 0.51), (0.206, 0.604), (0.246, 22.2)]
+plain_ppo_fixed = [(0.334, 0.478), (0.271, 0.997), (0.315, 0.439), (0.336, 1.04), (0.317, 0.461)]
 labelled = {"imitation 0.3": (4, 3), "imitation 1.0": (-20, 8), "gated imitation 4 rad/s": (4, 3),
             "privileged critic": (-30, 8), "no forced coasting": (4, -10),
             "tape commands": (4, 3), "tape only, flat": (4, 3)}         # label offsets, points
@@ -66,16 +69,19 @@ ax.add_patch(plt.Rectangle((1.5 * controller[0], 0.1), 0.1, 0.8 * controller[1] 
                            color="tab:green", alpha=0.2, label="the target: 1.5 x faster, 0.8 x "
                            "the cross-track"))
 speeds, errors = np.array(list(levers.values())).T
-ax.scatter(speeds, errors, color="tab:blue", label="a lever, one training seed (f75db9c)")
+ax.scatter(speeds, errors, color="tab:blue", label="a lever, one training seed (PPO before its fixes)")
 for name, offset in labelled.items():
     ax.annotate(name, levers[name], fontsize=7, xytext=offset, textcoords="offset points")
 ppo = np.array(plain_ppo_seeds)
 ax.scatter(ppo[:, 0], np.minimum(ppo[:, 1], 2.9), marker="s", color="tab:orange",
-           label="plain PPO (f75db9c), training seeds 0-4 (seed 4 at 22 m, drawn at the top)")
+           label="plain PPO before its fixes, training seeds 0-4 (seed 4 at 22 m, at the top)")
+fixed = np.array(plain_ppo_fixed)
+ax.scatter(fixed[:, 0], fixed[:, 1], marker="s", color="tab:purple",
+           label="plain PPO now (random coasting phases), training seeds 0-4")
 ax.scatter(*controller, marker="*", s=250, color="black", label="projection controller")
 ax.scatter(0.168, 0.278, marker="D", color="tab:red", label="shipped policy (400 episodes)")
 ax.set_yscale("log")
-ax.set_xlim(0.1, 0.3)
+ax.set_xlim(0.1, 0.36)
 ax.set_ylim(0.1, 3.0)
 ax.set_xlabel("v.d on rough ground with DR (m/s): faster to the right")
 ax.set_ylabel("cross-track RMS round the rectangle (m): more precise lower")
