@@ -18,6 +18,7 @@ input step alone moves its action by 0.09 (docs/DESIGN.md).
 """
 from dataclasses import asdict, dataclass
 import argparse
+import copy
 
 import configs  # first: it pins the CPU kernels before numpy and torch load
 import numpy as np
@@ -50,6 +51,12 @@ class RecipeConfig:
     """A sample's imitation weight at full stick as a fraction of that at rock.STICK_PRECISE
     (linear in the command's length between, robot.gait); 1: the same at every deflection, 0: the
     precise stick imitates, full stick is PPO's alone (the two gaits)."""
+    keep_fast_gait: bool = False
+    """When the imitation term begins, a frozen copy of the actor (plain PPO's gait, with
+    imitation_start > 0) becomes full stick's teacher: the target moves from the projection
+    controller's action at the precise stick to the copy's at full stick (linear in robot.gait),
+    so the fast gait is kept while the precise one is taught (a resume past that point freezes
+    the resumed actor)."""
     teacher_ramp_rad: float = 0.5
     """Width of the ramp that replaces the teacher's jump at an error of +-pi; 0 keeps the jump."""
     critic_warmup_iterations: int = 0
@@ -114,11 +121,14 @@ def imitation_weight(config: RecipeConfig, iteration: int, iterations: int) -> f
     return config.imitation_coef * (1.0 - (1.0 - config.imitation_end) * progress)
 
 
+COMMAND_COLUMNS = [rock.OBS_INDEX["command_x"], rock.OBS_INDEX["command_y"]]
+"""The observation's command: the stick vector, whose length chooses the gait."""
+
+
 def stick_weights(obs, full_stick=1.0) -> np.ndarray:
     """Each sample's imitation weight (B,) from its command's length: 1 at rock.STICK_PRECISE,
     full_stick at STICK_FULL, linear between (exactly 1 everywhere when full_stick = 1)."""
-    command = obs[:, [rock.OBS_INDEX["command_x"], rock.OBS_INDEX["command_y"]]]          # (B, 2)
-    return (1.0 - (1.0 - full_stick) * rock.gait(command)).astype(np.float32)
+    return (1.0 - (1.0 - full_stick) * rock.gait(obs[:, COMMAND_COLUMNS])).astype(np.float32)
 
 
 class Recipe(train.Extension):
@@ -134,6 +144,7 @@ class Recipe(train.Extension):
         return asdict(self.config)
 
     def warm_start(self, model, envs, obs, train_config):
+        self.model, self.fast = model, None           # the actor whose copy keep_fast_gait freezes
         if not self.config.warm_start_steps:
             return obs, 0
         demo_obs, demo_actions, obs = collect_demonstrations(
@@ -148,10 +159,17 @@ class Recipe(train.Extension):
         c = self.config
         weight = imitation_weight(c, iteration, iterations)
         if weight:
-            teacher = torch.as_tensor(projection_actions(batch["obs"].numpy(), c.teacher_ramp_rad))
+            obs = batch["obs"].numpy()
+            teacher = torch.as_tensor(projection_actions(obs, c.teacher_ramp_rad))       # (B, 1)
+            per_sample = torch.as_tensor(stick_weights(obs, c.imitation_full_stick))      # (B,)
+            if c.keep_fast_gait:
+                if self.fast is None:
+                    self.fast = copy.deepcopy(self.model).requires_grad_(False)
+                gait = torch.as_tensor(rock.gait(obs[:, COMMAND_COLUMNS]), dtype=torch.float32)
+                with torch.no_grad():
+                    fast = self.fast.mean(batch["obs"]).clamp(-1, 1)                      # (B, 1)
+                teacher = teacher + gait[:, None] * (fast - teacher)
             squared = ((mean.clamp(-1, 1) - teacher) ** 2).squeeze(-1)                     # (B,)
-            per_sample = torch.as_tensor(stick_weights(batch["obs"].numpy(),
-                                                       c.imitation_full_stick))            # (B,)
             loss = loss + weight * (squared * per_sample).mean()
         if iteration < c.critic_warmup_iterations:  # the critic alone; the actor keeps its cloning
             return self.value_coef * ((value - batch["returns"]) ** 2).mean(), False
