@@ -139,12 +139,13 @@ class Recipe(train.Extension):
             raise ValueError(f"RecipeConfig.warm_start_steps = {config.warm_start_steps} leaves no "
                              f"PPO iteration in total_steps = {train_config.total_steps}")
         self.config, self.value_coef = config, train_config.value_coef
+        self.model = self.fast = None            # warm_start gives the model; fast: its copy
 
     def settings(self) -> dict:
         return asdict(self.config)
 
     def warm_start(self, model, envs, obs, train_config):
-        self.model, self.fast = model, None           # the actor whose copy keep_fast_gait freezes
+        self.model = model                                # the actor keep_fast_gait copies
         if not self.config.warm_start_steps:
             return obs, 0
         demo_obs, demo_actions, obs = collect_demonstrations(

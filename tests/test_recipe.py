@@ -119,8 +119,38 @@ def test_at_full_stick_with_imitation_full_stick_0_the_loss_is_ppos_alone():
     assert float(loss[1.0]) == pytest.approx(0.25 + 2.0 * 1.0)            # + 2 x (0 - 1)^2
 
 
+def test_the_imitation_begins_at_imitation_start():
+    config = recipe.RecipeConfig(imitation_coef=2.0, imitation_start=0.5)
+    # 11 iterations: progress 0, 0.4 before the start; 0.5, 1.0 from it on (imitation_end 1)
+    assert [recipe.imitation_weight(config, k, 11) for k in (0, 4, 5, 10)] == [0, 0, 2.0, 2.0]
+
+
+def test_keep_fast_gait_targets_the_frozen_actor_at_full_stick_the_controller_at_precise():
+    torch.manual_seed(0)
+    model = agent.ActorCritic(hidden=(8,))
+    obs = torch.zeros(3, rock.OBS_SIZE)
+    obs[:, rock.OBS_INDEX["sin_projection_angle"]] = 1.0                  # theta = pi/2, q = 0:
+    obs[:, rock.OBS_INDEX["cos_motor_angle"]] = 1.0                       # the teacher says +1
+    obs[:, rock.OBS_INDEX["command_x"]] = torch.tensor([1.0, 0.5, 0.75])  # gait 1, 0, 0.5
+    config = recipe.RecipeConfig(imitation_coef=1.0, keep_fast_gait=True)
+    extension = recipe.Recipe(config, train.TrainConfig(total_steps=1000))
+    extension.warm_start(model, None, None, train.TrainConfig(total_steps=1000))
+    fast = model.mean(obs).clamp(-1, 1).detach()                          # the copy's actions
+    targets = torch.stack([fast[0, 0], torch.tensor(1.0), 0.5 * (1.0 + fast[2, 0])])
+    loss = {}
+    for k in range(3):
+        mean = torch.zeros(1, 1)
+        loss[k], _ = extension.minibatch_loss(torch.tensor(0.0), mean, None,
+                                              {"obs": obs[k:k + 1]}, 0, 10)
+        assert float(loss[k]) == pytest.approx(float(targets[k]) ** 2, rel=1e-5), k
+        with torch.no_grad():                     # the live actor moves; the copy must not
+            model.actor[0].bias += 1.0
+    assert torch.equal(extension.fast.mean(obs).clamp(-1, 1), fast)
+
+
 @pytest.mark.parametrize("field, value", [("imitation_end", 1.5), ("teacher_ramp_rad", -0.1),
-                                          ("warm_start_steps", -1), ("imitation_full_stick", 2)])
+                                          ("warm_start_steps", -1), ("imitation_full_stick", 2),
+                                          ("imitation_start", 0.95)])
 def test_bad_recipe_values_name_the_field_and_its_range(field, value):
     with pytest.raises(
         ValueError, match=rf"RecipeConfig\.{field} = .* outside the allowed range \["
