@@ -57,7 +57,7 @@ class TrainConfig:
     gamma: float = 0.995
     """Discount per 12 ms step: 0.995 looks about 2.4 s ahead; 0.99-0.998."""
     gae_lambda: float = 0.9
-    """GAE lambda (authors: 0.9); 0.9-0.97 trades bias for variance."""
+    """GAE lambda (authors: 0.9); 0.9-0.97 trades bias for variance (0 and 1: exercise 13)."""
     clip: float = 0.2
     """PPO ratio clip: how far one update may move a sample's probability ratio from 1; 0.1-0.3."""
     epochs: int = 5

@@ -31,17 +31,17 @@ def read_log(path) -> dict:
 
 def summary(log: dict, start=0, end=math.inf) -> dict:
     """The iterations whose step count is in [start, end]: their mean rollout v.d and the medians
-    of the KL, the clip fraction and the explained variance (one figure per run to compare runs
-    by; a run replays its first steps whatever its total_steps, so a long run's log can be read
-    over a short one's window)."""
+    of the KL, the clip fraction, the explained variance, the learning rate and the action std
+    (one figure each to compare runs by; a run replays its first steps whatever its total_steps,
+    so a long run's log can be read over a short one's window)."""
     rows = [i for i, s in enumerate(log["steps"]) if start <= s <= end]
     if not rows:
         raise ValueError(f"no iteration of the log lies in steps [{start}, {end}] (the log runs "
                          f"from {log['steps'][0]:.0f} to {log['steps'][-1]:.0f})")
     pick = {key: np.array(log[key])[rows] for key in log}
     return {"iterations": len(rows), "v.d m/s": round(float(pick["velocity_along_m_s"].mean()), 4),
-            **{key: round(float(np.median(pick[key])), 4) for key in
-               ("kl", "clip_fraction", "explained_variance") if key in pick}}
+            **{key: float(f"{np.median(pick[key]):.4g}") for key in
+               ("kl", "clip_fraction", "explained_variance", "lr", "std") if key in pick}}
 
 
 def run(log_csv, baseline_m_s=None, out_dir=None) -> dict:
@@ -101,7 +101,7 @@ if __name__ == "__main__":
     parser.add_argument("log_csv", help="a run's log.csv")
     parser.add_argument("--baseline", type=float, default=None, help="a speed to draw, m/s")
     parser.add_argument("--window", default="", help="START,END steps: print the run's mean v.d "
-                        "and median KL, clip fraction and explained variance there")
+                        "and median KL, clip fraction, explained variance, lr and std there")
     args = parser.parse_args()
     if args.window:
         start, end = (float(x) for x in args.window.split(","))
