@@ -10,7 +10,8 @@ Read it as a diff against train.py, which it reaches only through train.Extensio
     rollout's own states (behaviour-regularised PPO, as DAPG does with demonstrations), its weight
     falling linearly to imitation_end by the last iteration; w(s), from each sample's command
     length (the stick), is 1 unless imitation_full_stick < 1 (stick_weights; the warm start
-    clones the teacher at every deflection alike);
+    clones the teacher at every deflection alike); none before imitation_start; with
+    keep_fast_gait, full stick's teacher is a frozen copy of the actor taken when it begins;
     and for the first critic_warmup_iterations only the critic learns (the actor keeps its cloning).
 The teacher is rock.ProjectionController with its jump from +1 to -1 at an angle error of +-pi made
 a ramp teacher_ramp_rad wide: a network that imitates the jump grows a slope so steep that the int8
