@@ -104,7 +104,10 @@ if __name__ == "__main__":
                         "and median KL, clip fraction, explained variance, lr and std there")
     args = parser.parse_args()
     if args.window:
-        start, end = (float(x) for x in args.window.split(","))
+        try:
+            start, end = (float(x) for x in args.window.split(","))
+        except ValueError:
+            parser.error(f"--window {args.window!r} must be START,END in steps, like 200000,300000")
         print(summary(read_log(args.log_csv), start, end))
     examples.script_backend()
     print(run(args.log_csv, args.baseline, examples.DOCS if args.docs else args.out_dir)["plot"])
