@@ -8,13 +8,31 @@ import pytest
 import robot
 
 
+def test_the_concept_pages_numbers_hold():
+    # The numbers alone (no figure, no rollout): the fast set's check of the pages' worked examples.
+    pytest.importorskip("deploy")                 # deploy.quantize needs the deploy extra
+    from examples import concept_figures
+    check_numbers({"projection": concept_figures.projection_example(),
+                   "sweep": concept_figures.singularity_sweep(),
+                   "gae": concept_figures.gae_example(),
+                   "int8_input": concept_figures.input_grid()})
+
+
+@pytest.mark.slow
 def test_concept_figures_are_written_and_their_numbers_hold(tmp_path):
     pytest.importorskip("deploy")                 # the int8 figures need the deploy extra
     from examples import concept_figures
     result = concept_figures.run(out_dir=str(tmp_path), calibration_episodes=1)
     for name, path in result["paths"].items():
         assert os.path.dirname(path) == str(tmp_path) and os.path.getsize(path) > 10_000, name
+    check_numbers(result)
+    # Equalisation leaves the float function as it was.
+    assert result["equalisation"]["function_change"] < 1e-9
 
+
+def check_numbers(result):
+    """The worked examples the concept pages quote, each against a hand computation."""
+    from examples import concept_figures
     # The worked pose of docs/concepts/projection_controller.md: lying on its side, the motor
     # axis raised 30 deg about x, so u = (1, 0, 0), v = (0, 0.5, -0.866), w = (0, 0.866, 0.5);
     # d = (0.7071, 0.7071). Eq. (2): atan2(u_x d_y - u_y d_x, v_y d_x - v_x d_y)
@@ -54,5 +72,3 @@ def test_concept_figures_are_written_and_their_numbers_hold(tmp_path):
     assert grid["lowest"] == pytest.approx(-127 / 127.5) and grid["highest"] == pytest.approx(
         128 / 127.5)
     assert grid["max_error_inside"] <= 0.5 / 127.5 + 1e-6
-    # Equalisation leaves the float function as it was.
-    assert result["equalisation"]["function_change"] < 1e-9

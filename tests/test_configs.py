@@ -5,6 +5,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 import configs
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -36,6 +38,7 @@ def run_python(code, **env):
     return done.stdout.strip()
 
 
+@pytest.mark.slow  # three fresh interpreters, each importing torch
 def test_the_pin_applies_on_an_avx2_cpu_and_gives_way_to_what_is_set():
     code = "import configs, os; print(os.environ.get('MKL_CBWR'), configs.kernels()['aten'])"
     if configs._has_avx2():

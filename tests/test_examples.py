@@ -185,17 +185,29 @@ def test_learning_curve_summary_reads_a_window_by_hand():
         learning_curve.summary(log, 500, 600)
 
 
-@pytest.mark.parametrize("script", ["rectangle", "compare", "jump", "snapshots", "shell_gallery",
-                                    "seed_study",
-                                    "shell_sweep", "projection_demo", "teleop", "benchmark",
-                                    "print_shell", "learning_curve"])
-def test_every_example_script_has_help(script):
-    import subprocess
-    import sys
+SCRIPTS = sorted(os.path.basename(f)[:-3] for f in
+                 __import__("glob").glob(os.path.join(os.path.dirname(__file__), "..", "examples",
+                                                      "*.py")) if not f.endswith("__init__.py"))
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_every_example_script_has_help(script, monkeypatch, capsys):
+    # Run as __main__ in this process (its imports are loaded once for all scripts); the fresh
+    # process a student starts is the next test's.
+    import runpy
     path = os.path.join(os.path.dirname(__file__), "..", "examples", f"{script}.py")
+    monkeypatch.setattr(sys, "argv", [path, "--help"])
+    with pytest.raises(SystemExit) as done:
+        runpy.run_path(path, run_name="__main__")
+    assert done.value.code == 0 and "usage" in capsys.readouterr().out
+
+
+def test_an_example_script_runs_from_a_fresh_interpreter():
+    import subprocess
+    path = os.path.join(os.path.dirname(__file__), "..", "examples", "rectangle.py")
     out = subprocess.run([sys.executable, path, "--help"], capture_output=True, text=True,
                          timeout=120)
-    assert out.returncode == 0 and "usage" in out.stdout, out.stderr[-500:]
+    assert out.returncode == 0 and "--operator" in out.stdout, out.stderr[-500:]
 
 
 def test_tape_points_and_progress_by_hand():
