@@ -133,7 +133,10 @@ def test_a_centred_stick_holds_target_velocity_zero_within_one_step(mode):
     # A step starts within 12 ms of the packet's arrival and its voltage is in firmware_delay_s
     # later: from then on every check holds target 0.
     held = t >= arrived_s + PERIOD_S + robot.firmware_delay_s(MODE_NAMES[mode], "flash")
-    assert driving[held].all() and gap[held].max() < 1e-4, gap[held].max()
+    assert driving[held].all(), "the motor coasted after the stick was centred"
+    assert gap[held].max() < 1e-4, (f"after the stick was centred the motor's voltage is up to "
+                                    f"{gap[held].max():.2f} V from the velocity loop's with "
+                                    "target 0")
     assert gap[(t > 0.5) & (t < release_s)].max() > 0.5                   # the controller drove
     heard = [(at, f) for at, f in station.heard if f["mode"] == mode]
     after = [f for at, f in heard if (at - start) * 1e-6 >= arrived_s + PERIOD_S]
@@ -147,6 +150,11 @@ def test_a_centred_stick_holds_target_velocity_zero_within_one_step(mode):
         late = [q for at, q, _ in s.inferences if (at - start) * 1e-6 > arrived_s + PERIOD_S]
         columns = [rock.OBS_INDEX["command_x"], rock.OBS_INDEX["command_y"]]
         assert late and all(np.array_equal(q[columns], full_x) for q in late)
+
+
+def name_of(i):
+    """The observation input i: its field and frame (0 the newest)."""
+    return f"{rock.OBS_SPEC[i % len(rock.OBS_SPEC)][0]}, frame {i // len(rock.OBS_SPEC)}"
 
 
 @pytest.mark.parametrize("deflection", [0.75, 0.3])
@@ -193,7 +201,10 @@ def test_a_non_unit_stick_reaches_the_policy_as_rock_stick_command_gives_it(defl
         expected = deploy.quantize(np.concatenate([frame(m) for m in frames]), model.input_scale,
                                    model.input_zero_point).astype(int)
         assert np.array_equal(q[columns], expected[columns]), (n, q[columns], expected[columns])
-        assert np.abs(q.astype(int) - expected).max() <= 1, n
+        wrong = np.flatnonzero(np.abs(q.astype(int) - expected) > 1)
+        assert not wrong.size, (f"step {n}: the sketch's inputs differ from the simulator's in "
+                                f"{[name_of(i) for i in wrong]} (int8 {q[wrong].tolist()} "
+                                f"against {expected[wrong].tolist()})")
         compared, off_by_one, last = compared + 1, off_by_one + int((q != expected).sum()), q
     assert compared >= 40 and off_by_one <= 0.01 * compared * rock.OBS_SIZE, (compared, off_by_one)
     unit = deploy.quantize(np.tile(command / np.linalg.norm(command), 3), model.input_scale,
