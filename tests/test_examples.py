@@ -250,6 +250,7 @@ def test_a_robot_far_from_the_tape_makes_no_progress():
 
 
 def test_smoke_firmware_loop_drives_the_robot_off_the_corner():
+    pytest.importorskip("deploy")                 # the sketch's inference: TFLite Micro
     from examples import firmware_loop
     lap = firmware_loop.run("projection", seed=2, time_limit_s=3.0)
     assert not lap["completed"] and lap["path_length_m"] > 0.3 and lap["reboots"] == 0
@@ -259,6 +260,7 @@ def test_smoke_firmware_loop_drives_the_robot_off_the_corner():
 def test_firmware_in_the_loop_completes_the_rectangle_in_policy_mode():
     # Seed 1: the laps' seeds that get stuck after a corner change with the packets' int16
     # rounding (docs/RESULTS.md, "The firmware in the loop"); seed 0's gets stuck at full stick.
+    pytest.importorskip("deploy")                 # the sketch's inference: TFLite Micro
     from examples import firmware_loop
     lap = firmware_loop.run("policy", seed=1, time_limit_s=60.0)
     assert lap["completed"] and lap["corners_reached"] == 4

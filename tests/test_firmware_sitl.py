@@ -13,6 +13,9 @@ import rock
 import sitl
 
 pytestmark = pytest.mark.skipif(shutil.which("g++") is None, reason="g++ is not installed")
+# The sketch's inference runs in the host's TFLite Micro: without the deploy extra the file skips
+# with deploy's message (which extra to install).
+pytest.importorskip("deploy")
 PERIOD_S = 0.012
 
 
