@@ -138,12 +138,18 @@ def paired_difference(results, name, baseline="projection") -> dict:
 
 
 def shipped_controllers(checkpoint=None) -> dict:
-    import deploy
+    """The controller and a policy (checkpoint, or the shipped one with its int8 model when the
+    deploy extra is installed)."""
     import agent
     chosen = {"projection": rock.ProjectionController,
               "policy": functools.partial(agent.load_policy, checkpoint or agent.SHIPPED_POLICY)}
     if checkpoint is None:
-        chosen["int8"] = functools.partial(deploy.Int8Policy, deploy.SHIPPED_MODEL)
+        try:
+            import deploy
+        except ModuleNotFoundError as missing:
+            print(f"int8 left out: {missing}")
+        else:
+            chosen["int8"] = functools.partial(deploy.Int8Policy, deploy.SHIPPED_MODEL)
     return chosen
 
 

@@ -265,3 +265,11 @@ def test_firmware_in_the_loop_completes_the_rectangle_in_policy_mode():
     lap = firmware_loop.run("policy", seed=1, time_limit_s=60.0)
     assert lap["completed"] and lap["corners_reached"] == 4
     assert lap["overruns"] == 0 and lap["reboots"] == 0 and lap["longest_loop_us"] < 12_000
+
+
+def test_compare_leaves_the_int8_model_out_without_the_deploy_extra(monkeypatch, capsys):
+    from examples import compare
+    monkeypatch.setitem(sys.modules, "deploy", None)          # as if the extra were not installed
+    assert sorted(compare.shipped_controllers()) == ["policy", "projection"]
+    assert "int8 left out" in capsys.readouterr().out
+    assert sorted(compare.shipped_controllers("runs/ppo/checkpoint.pt")) == ["policy", "projection"]
