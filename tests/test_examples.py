@@ -1,3 +1,4 @@
+import glob
 import math
 import os
 import sys
@@ -185,9 +186,9 @@ def test_learning_curve_summary_reads_a_window_by_hand():
         learning_curve.summary(log, 500, 600)
 
 
-SCRIPTS = sorted(os.path.basename(f)[:-3] for f in
-                 __import__("glob").glob(os.path.join(os.path.dirname(__file__), "..", "examples",
-                                                      "*.py")) if not f.endswith("__init__.py"))
+EXAMPLES = os.path.join(os.path.dirname(__file__), "..", "examples")
+SCRIPTS = sorted(os.path.basename(f)[:-3] for f in glob.glob(os.path.join(EXAMPLES, "*.py"))
+                 if not f.endswith("__init__.py"))
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
@@ -195,7 +196,7 @@ def test_every_example_script_has_help(script, monkeypatch, capsys):
     # Run as __main__ in this process (its imports are loaded once for all scripts); the fresh
     # process a student starts is the next test's.
     import runpy
-    path = os.path.join(os.path.dirname(__file__), "..", "examples", f"{script}.py")
+    path = os.path.join(EXAMPLES, f"{script}.py")
     monkeypatch.setattr(sys, "argv", [path, "--help"])
     with pytest.raises(SystemExit) as done:
         runpy.run_path(path, run_name="__main__")
@@ -204,7 +205,7 @@ def test_every_example_script_has_help(script, monkeypatch, capsys):
 
 def test_an_example_script_runs_from_a_fresh_interpreter():
     import subprocess
-    path = os.path.join(os.path.dirname(__file__), "..", "examples", "rectangle.py")
+    path = os.path.join(EXAMPLES, "rectangle.py")
     out = subprocess.run([sys.executable, path, "--help"], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0 and "--operator" in out.stdout, out.stderr[-500:]

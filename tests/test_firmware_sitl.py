@@ -15,7 +15,7 @@ import sitl
 pytestmark = pytest.mark.skipif(shutil.which("g++") is None, reason="g++ is not installed")
 # The sketch's inference runs in the host's TFLite Micro: without the deploy extra the file skips
 # with deploy's message (which extra to install).
-pytest.importorskip("deploy")
+deploy = pytest.importorskip("deploy")
 PERIOD_S = 0.012
 
 
@@ -82,7 +82,6 @@ def test_policy_mode_actions_are_the_python_int8_models_on_the_firmwares_observa
     # Every telemetry packet carries the action of its step; the step's inference input is the
     # firmware's int8 observation. deploy.Int8Policy on that observation (dequantised) must give
     # the same action within one int8 step (the output scale).
-    import deploy
     station = sitl.Station()
     s = sitl.Sitl()
     env = rock.RockEnv(coast_steps=0, max_lean_deg=30.0)
@@ -147,7 +146,6 @@ def test_a_centred_stick_holds_target_velocity_zero_within_one_step(mode):
     assert after and all(f["action"] == 0.0 and f["flags"] == CENTRED for f in after)
     assert before and not any(f["flags"] & CENTRED or f["action"] == 0.0 for f in before)
     if mode == sitl.POLICY:      # the observation holds the last command, as RockEnv.set_command
-        import deploy
         model = deploy.Int8Policy(deploy.SHIPPED_MODEL)
         full_x = deploy.quantize(np.array([1.0, 0.0]), model.input_scale, model.input_zero_point)
         late = [q for at, q, _ in s.inferences if (at - start) * 1e-6 > arrived_s + PERIOD_S]
@@ -167,7 +165,6 @@ def test_a_non_unit_stick_reaches_the_policy_as_rock_stick_command_gives_it(defl
     # sketch is rock.observation_frame's three newest frames, built from the sensors the world
     # read at those steps' starts, quantised as deploy.quantize does: the command exactly, the
     # rest within one int8 step (float32 against float64).
-    import deploy
     model = deploy.Int8Policy(deploy.SHIPPED_MODEL)
     s, log, _, station = drive(1.0, setup=lambda s: s.set("imu_quantize", 0),
                                operator=lambda p, t: (sitl.POLICY, (0.6 * deflection,
