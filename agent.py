@@ -149,10 +149,18 @@ def load_policy(path=SHIPPED_POLICY) -> PolicyController:
 
 def ship(checkpoint, path=SHIPPED_POLICY) -> str:
     """The policy part of a checkpoint (weights, shapes, observation definition, settings), without
-    the optimiser and RNG state: what policies/ holds and load_policy reads. Written atomically."""
+    the optimiser and RNG state: what policies/ holds and load_policy reads; beside it the run's
+    log.csv as NAME_log.csv. Both written together, each to a temporary first."""
     state = load_checkpoint(checkpoint)
+    log = os.path.join(os.path.dirname(os.path.abspath(checkpoint)), "log.csv")
+    log_bytes = open(log, "rb").read()                    # no log, no ship: FileNotFoundError
     keep = ("model", "hidden", "activation", "obs_spec", "obs_history", "config",
             "extension", "iteration", "steps", "elapsed_s", "early_digest", "early_kernels")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    save_atomic({key: state[key] for key in keep if key in state}, path)
+    log_path = os.path.splitext(path)[0] + "_log.csv"
+    torch.save({key: state[key] for key in keep if key in state}, path + ".tmp")
+    with open(log_path + ".tmp", "wb") as f:
+        f.write(log_bytes)
+    os.replace(path + ".tmp", path)
+    os.replace(log_path + ".tmp", log_path)
     return path

@@ -5,7 +5,7 @@ projection controller, or the int8 model in the host's TFLite Micro).
 
     python examples/firmware_loop.py                          # both modes, seeds 0 1 2
     python examples/firmware_loop.py --modes policy --seeds 0 1 2 3 4 5 6 7 8 9
-    python examples/firmware_loop.py --modes policy --stick 0.5      # at the precise stick
+    python examples/firmware_loop.py --modes policy --stick 1        # at full stick
 
 In policy mode the weights are read from flash (firmware/README.md, "Where the model lives"):
 the budget's 6.5 ms of inference (robot.FIRMWARE_BUDGET_US) puts the voltage about 10 ms into the
@@ -26,7 +26,7 @@ MODES = {"projection": (sitl.PROJECTION, "projection"), "policy": (sitl.POLICY, 
 """Station mode and the Python controller whose lap stands beside the firmware's."""
 
 
-def tape_operator(mode, stick=rock.STICK_FULL):
+def tape_operator(mode, stick=rock.STICK_PRECISE):
     """The person at the station (rectangle.py's tape operator): the stick at deflection stick
     towards the tape point LOOKAHEAD_M beyond the robot's progress, which never decreases."""
     state = {"progress": 0.0, "completed": False}
@@ -41,7 +41,7 @@ def tape_operator(mode, stick=rock.STICK_FULL):
 
 
 def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None,
-        stick=rock.STICK_FULL) -> dict:
+        stick=rock.STICK_PRECISE) -> dict:
     """One lap with the compiled firmware, the operator's stick at deflection stick. Returns
     rectangle.lap_figures of its path (sampled every control step from the release), the
     telemetry's longest step times, and the serial text."""
@@ -94,7 +94,7 @@ FIRMWARE_SHOWN = ("median_sense_us", "median_loop_us", "median_inference_us", "l
 
 
 def compare(modes=("projection", "policy"), seeds=(0, 1, 2), time_limit_s=120.0,
-            stick=rock.STICK_FULL) -> list:
+            stick=rock.STICK_PRECISE) -> list:
     """Each mode's lap with the firmware and in Python, per seed, printed one line each, then
     how many laps each completed and their times."""
     rows = []
@@ -124,9 +124,9 @@ if __name__ == "__main__":
     parser.add_argument("--modes", nargs="+", default=["projection", "policy"],
                         choices=sorted(MODES))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--stick", type=float, default=rock.STICK_FULL,
-                        help=f"the stick's deflection: {rock.STICK_PRECISE} the precise gait, "
-                             f"{rock.STICK_FULL} the fast one")
+    parser.add_argument("--stick", type=float, default=rock.STICK_PRECISE,
+                        help=f"the stick's deflection: {rock.STICK_PRECISE} (default: the tape "
+                             f"on flat ground) the precise gait, {rock.STICK_FULL} the fast one")
     args = parser.parse_args()
     if not rock.STICK_PRECISE <= args.stick <= rock.STICK_FULL:
         parser.error(f"--stick {args.stick}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")

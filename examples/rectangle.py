@@ -1,7 +1,7 @@
 """The paper's experiment in simulation: an operator steers ROCK around a 2 m x 3 m rectangle.
 
     python examples/rectangle.py                          # projection controller, flat ground
-    python examples/rectangle.py policy --terrain rough   # the shipped policy, rough terrain
+    python examples/rectangle.py policy --terrain rough   # the shipped policy, rough, full stick
     python examples/rectangle.py --operator corners       # the operator who aims at the corners
 
 Two operators, each a model of the person with the joystick:
@@ -9,7 +9,9 @@ Two operators, each a model of the person with the joystick:
     lookahead_m further along the tape than the point of the tape nearest the robot;
   * "corners": commands the direction from the robot to the next corner, and moves on to the
     corner after it once the robot is within 0.2 m.
-The lap is complete when the robot is back at the start corner, having gone round.
+The lap is complete when the robot is back at the start corner, having gone round. The stick's
+deflection (--stick) is the operator's: by default the precise gait on flat ground, where the tape
+is, and full stick on rough ground.
 """
 import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
@@ -95,14 +97,21 @@ def make_controller(controller):
                      "callable obs -> action")
 
 
+def operator_stick(terrain) -> float:
+    """The deflection an operator who sees the ground chooses: the precise gait on the flat ground
+    the tape lies on, the fast one on rough ground (docs/concepts/the_stick.md)."""
+    return rock.STICK_PRECISE if terrain == "flat" else rock.STICK_FULL
+
+
 def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s=300.0,
         out_dir=None, randomize=False, operator="tape", lookahead_m=LOOKAHEAD_M,
-        stick=rock.STICK_FULL) -> dict:
-    """One lap, the operator's stick at deflection stick (rock.STICK_PRECISE: the precise gait).
-    Returns its figures, the path (N, 2), the cross-track error along it and (plot) the figure and
-    its file."""
+        stick=None) -> dict:
+    """One lap, the operator's stick at deflection stick (rock.STICK_PRECISE: the precise gait;
+    None: the operator's choice for the ground, operator_stick). Returns its figures, the path
+    (N, 2), the cross-track error along it and (plot) the figure and its file."""
     if operator not in ("tape", "corners"):
         raise ValueError(f"operator={operator!r} must be 'tape' or 'corners'")
+    stick = operator_stick(terrain) if stick is None else stick
     if not rock.STICK_PRECISE <= stick <= rock.STICK_FULL:
         raise ValueError(f"stick={stick!r} must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}] "
                          "(below it the command is the precise stick's; in the dead zone the "
@@ -176,10 +185,12 @@ if __name__ == "__main__":
     parser.add_argument("--operator", default="tape", choices=["tape", "corners"])
     parser.add_argument("--lookahead", type=float, default=LOOKAHEAD_M,
                         help=f"the tape operator's lookahead, m (default {LOOKAHEAD_M})")
-    parser.add_argument("--stick", type=float, default=rock.STICK_FULL,
+    parser.add_argument("--stick", type=float, default=None,
                         help=f"the stick's deflection: {rock.STICK_PRECISE} the precise gait, "
-                        f"{rock.STICK_FULL} (default) the fast one")
+                        f"{rock.STICK_FULL} the fast one (default: precise on flat ground, full "
+                        "on rough)")
     args = parser.parse_args()
+    args.stick = operator_stick(args.terrain) if args.stick is None else args.stick
     if not rock.STICK_PRECISE <= args.stick <= rock.STICK_FULL:
         parser.error(f"--stick {args.stick}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
     examples.script_backend()

@@ -4,8 +4,8 @@
                                   # (coast) | p: projection <-> policy | j: jump | r | q
 
 The stick starts at full deflection (rock.STICK_FULL); f toggles it between full and
-rock.STICK_PRECISE (a policy trained with both gaits, docs/concepts/the_stick.md, then keeps the
-course closely; the shipped policy was trained at full stick), c centres it (action 0 until an
+rock.STICK_PRECISE (the shipped policy, trained with both gaits, docs/concepts/the_stick.md, then
+keeps the course closely), c centres it (action 0 until an
 arrow or f is pressed; f from centred gives full stick). The camera follows the robot; the green
 line is the command the policy sees (its length the deflection).
 """

@@ -171,7 +171,7 @@ def test_learning_curve_reads_a_training_log(tmp_path):
     from examples import learning_curve
     log = os.path.join(os.path.dirname(__file__), "..", "policies", "rock_policy_log.csv")
     out = learning_curve.run(log, baseline_m_s=0.16, out_dir=str(tmp_path))
-    assert os.path.exists(out["plot"]) and len(out["log"]["steps"]) == 684
+    assert os.path.exists(out["plot"]) and len(out["log"]["steps"]) == 1270
 
 
 def test_learning_curve_summary_reads_a_window_by_hand():
@@ -259,8 +259,8 @@ def test_smoke_firmware_loop_drives_the_robot_off_the_corner():
 
 
 def test_firmware_in_the_loop_completes_the_rectangle_in_policy_mode():
-    # Seed 1: the laps' seeds that get stuck after a corner change with the packets' int16
-    # rounding (docs/RESULTS.md, "The firmware in the loop"); seed 0's gets stuck at full stick.
+    # Seed 1, at the precise stick (firmware_loop's default): of seeds 0-9 the firmware's laps get
+    # stuck on 6 and 7, the Python int8 model's on 0 (docs/RESULTS.md, "The firmware in the loop").
     pytest.importorskip("deploy")                 # the sketch's inference: TFLite Micro
     from examples import firmware_loop
     lap = firmware_loop.run("policy", seed=1, time_limit_s=60.0)

@@ -1,9 +1,9 @@
 """The shipped policy is what the README's training command trains.
 
-The whole run takes about 21 minutes; the tests replay its warm start and first PPO iterations
-(about two minutes) and compare the weights with the digest the run recorded at that point where
-the CPU kernels are the ones it was trained with (configs.kernels), and its first iteration's
-figures with the shipped log's within a measured tolerance everywhere."""
+The whole run takes about 25 minutes; the tests replay its first PPO iterations (seconds) and
+compare the weights with the digest the run recorded at that point where the CPU kernels are the
+ones it was trained with (configs.kernels), and its first iteration's figures with the shipped
+log's within a measured tolerance everywhere."""
 import csv
 import dataclasses
 import os
@@ -49,12 +49,15 @@ def test_the_readme_command_is_the_shipped_policys_settings():
     assert state["steps"] >= config.total_steps
 
 
-REPLAY_TOLERANCE = {"velocity_along_m_s": 0.06, "value_loss": 0.15}
-"""Where the kernels differ from those the shipped run was trained with, the replay's first
-iteration may differ from the shipped log's by at most this much (the velocity along the command
-in its rollout, m/s; the critic's loss, as a fraction). The warm start's cloned policy differs in
-its last bits and the rollout it drives diverges; measured across three platforms, iteration 1
-spread 0.024 m/s and 3.5 % (docs/RESULTS.md, "What replays bit for bit")."""
+REPLAY_TOLERANCE = {"velocity_along_m_s": 0.01, "explained_variance": 0.005}
+"""Where the kernels differ from those the shipped run was trained with, the replay's first rollout
+may differ from the shipped log's by at most this much (the velocity along the command, m/s; the
+untrained critic's explained variance on it). Both come from the first rollout of the seeded
+initial network, before any update: under configs.SECOND_KERNELS they agreed to every printed
+digit (-0.0366 m/s, 0.001412). The update's own figures do not carry over: the KL-adaptive
+learning rate steps on a comparison with the target that the last bits decide (iteration 1's rate
+ended at 2.0e-4 pinned, 2.25e-3 under the second kernels; its mean value loss 5.81 against 9.28);
+docs/RESULTS.md, "What replays bit for bit"."""
 
 
 @pytest.fixture(scope="module")
@@ -88,11 +91,12 @@ def test_the_replay_is_bit_for_bit_where_the_kernels_are_the_shipped_runs(replay
 def test_the_replays_first_iteration_agrees_with_the_shipped_log_within_tolerance(replay):
     _, rows = replay
     mine, theirs = rows[0], shipped_log()[0]
-    print(f"first iteration, replayed under {configs.kernels()}: v.d {mine['velocity_along_m_s']} "
-          f"m/s, value loss {mine['value_loss']}; shipped: {theirs['velocity_along_m_s']}, "
-          f"{theirs['value_loss']}")
-    assert mine["steps"] == theirs["steps"] and mine["entropy"] == theirs["entropy"]
-    along = [float(row["velocity_along_m_s"]) for row in (mine, theirs)]
-    assert abs(along[0] - along[1]) <= REPLAY_TOLERANCE["velocity_along_m_s"], along
-    loss = [float(row["value_loss"]) for row in (mine, theirs)]
-    assert abs(loss[0] / loss[1] - 1) <= REPLAY_TOLERANCE["value_loss"], loss
+    shown = ("velocity_along_m_s", "explained_variance", "lr", "value_loss")
+    print(f"replayed under {configs.kernels()}, then shipped:")
+    for name, log in (("replay", rows), ("shipped", shipped_log())):
+        for row in log[:2]:
+            print(name, row["iteration"], {key: row[key] for key in shown})
+    assert mine["steps"] == theirs["steps"]
+    for key, tolerance in REPLAY_TOLERANCE.items():
+        values = [float(row[key]) for row in (mine, theirs)]
+        assert abs(values[0] - values[1]) <= tolerance, (key, values)

@@ -151,6 +151,7 @@ def test_ship_keeps_the_policy_and_drops_the_optimiser(tmp_path):
     full, slim = agent.load_policy(result["checkpoint"]), agent.load_policy(shipped)
     obs = np.random.default_rng(0).uniform(-1, 1, rock.OBS_SIZE).astype(np.float32)
     assert np.array_equal(full(obs), slim(obs))
+    assert open(tmp_path / "policy_log.csv").read() == open(result["log"]).read()
 
 
 def test_reward_override_names_are_checked():
