@@ -36,9 +36,9 @@ SHIPPED_MODEL = os.path.join(HERE, "policies", "rock_policy_int8.tflite")
 FIRMWARE_DIR = os.path.join(HERE, "firmware")
 MAX_ERROR = {"mean_abs_error": 0.01, "max_abs_error": 0.06, "input_step_max_error": 0.05}
 """Bounds a model must meet on held-out observations before it is written (actions in [-1, 1]).
-The largest error sits where the policy is steepest: the policy shipped in December 2026 peaks at
-0.0500 on one of 3332 held-out observations (0.036 of it from the int8 input step alone), its mean
-error is 0.004; the bound on the largest error was 0.05 before it."""
+The largest error sits where the policy is steepest: the policy shipped before the stick peaked at
+0.0500 on one of 3332 held-out observations (0.036 of it from the int8 input step alone), and the
+bound on the largest error was 0.05 before it; the stick's policy peaks at 0.0279."""
 
 
 def _tflm():
@@ -262,7 +262,8 @@ def write_firmware(model_bytes, out_dir=FIRMWARE_DIR, source="(bytes)",
 VARIANTS = {"per-tensor": (False, 0.0), "per-channel": (True, 0.0),
             "per-channel, equalised": (True, 0.5)}   # name -> (per_channel, equalize_alpha)
 SHIPPED_VARIANT = "per-channel, equalised"
-"""What main ships: the one variant that alone met MAX_ERROR's max 0.05 every time compared."""
+"""What main ships: the one variant that met the largest error's first bound, 0.05, on every policy
+compared (docs/RESULTS.md, "int8 export")."""
 
 
 def compare_variants(policy, calibration_obs, held_out_obs, variants=VARIANTS) -> dict:

@@ -167,7 +167,8 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
         ax.set_ylabel("y (m)")
         status = (f"{result['time_s']:.1f} s, {result['mean_speed_m_s']:.2f} m/s" if completed
                   else f"not completed, {result['corners_reached']} of 4 corners")
-        ax.set_title(f"{name}, {terrain}, {operator} operator: {status}\ncross-track RMS "
+        ax.set_title(f"{name}, {terrain}, {operator} operator, stick {stick:g}: {status}\n"
+                     f"cross-track RMS "
                      f"{result['cross_track_rms_m']:.2f} m, max "
                      f"{result['cross_track_max_m']:.2f} m")
         ax.legend(loc="center", fontsize=8)                  # inside the tape, off the path

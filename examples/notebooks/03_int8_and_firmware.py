@@ -59,8 +59,8 @@ print(f"{len(calibration)} calibration and {len(held_out)} held-out observations
 # each hidden ReLU neuron so that small-range neurons use more of the int8 levels, leaving the float
 # function unchanged. `export_int8` equalises by default (`equalize_alpha=0.5`) with per-channel
 # weights: the shipped scheme. `docs/RESULTS.md` measures on 3332 held-out observations: per-tensor
-# 0.0046 / 0.0500 (mean / max error), per-channel alone 0.0040 / 0.0578, per-channel on equalised
-# layers 0.0040 / 0.0500. Equalised layers with per-tensor weights do worse than either:
+# 0.0070 / 0.0422 (mean / max error), per-channel alone 0.0062 / 0.0417, per-channel on equalised
+# layers 0.0050 / 0.0279. Equalised layers with per-tensor weights do worse than either:
 # equalising divides each neuron's incoming weights by its own factor, which a per-channel scale
 # absorbs and one scale for the whole layer cannot.
 
