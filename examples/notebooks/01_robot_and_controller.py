@@ -127,8 +127,8 @@ plt.show()
 # %% [markdown]
 # ## Load the shipped policy
 #
-# The repository ships a policy trained with PPO and the teacher recipe (about 21 minutes on two
-# cores; notebook 2 shows the training). `agent.load_policy()` loads it, so no lesson waits on
+# The repository ships a policy trained with PPO and the stick's teacher recipe (about 25 minutes
+# on two cores; notebook 2 shows the training). `agent.load_policy()` loads it, so no lesson waits on
 # training. It is a controller like the projection controller: observation in, action out.
 
 # %%

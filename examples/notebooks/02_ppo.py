@@ -15,7 +15,7 @@
 #
 # `train.py` is proximal policy optimisation (PPO) in plain PyTorch. This notebook computes its
 # two pure functions by hand (`compute_gae`, `ppo_loss`), runs a training run of a few seconds to
-# show the loop and its log, then loads the shipped policy (trained for 21 minutes) and looks at its
+# show the loop and its log, then loads the shipped policy (trained for 25 minutes) and looks at its
 # learning curve and at what its value function predicts. About a minute in all.
 #
 # Make it with `jupytext --to ipynb examples/notebooks/02_ppo.py`; files go under `runs/`.
@@ -109,9 +109,11 @@ print({key: log[key] for key in ("steps", "velocity_along_m_s", "policy_loss", "
 # %% [markdown]
 # ## Load the shipped policy, and its learning curve
 #
-# The shipped policy is 3.0 M steps of the teacher recipe (`recipe.py`: start from a copy of the
-# projection controller, then PPO with an imitation term), 21 minutes on two cores. Its log is in
-# the repository. The dashed line is the projection controller's velocity along the command on
+# The shipped policy is 2.6 M steps of the stick's recipe (`recipe.py --gaits --keep-fast-gait`:
+# plain PPO for the first 1.04 M steps, then an imitation term whose teacher is the projection
+# controller at the precise stick and the network's own earlier copy at full stick), 25 minutes on
+# two cores. Its log is in the repository; the spike of the KL at 1.04 M steps is the imitation's
+# first update. The dashed line is the projection controller's velocity along the command on
 # rough ground (0.16-0.18 m/s in `docs/RESULTS.md`, 0.171 on its 400 held-out episodes); the
 # training rollouts mix flat and rough ground and the exploration noise, so the line is a landmark,
 # not a score.
@@ -126,7 +128,7 @@ plt.show()
 #
 # The critic `V(s)` predicts the discounted return from a state, `sum_k gamma^k r_{t+k}`
 # (`gamma` 0.995: a horizon of about 200 steps, 2.4 s), under the reward the policy was trained
-# with (the shipped run's `misalignment=-100`, stored in its checkpoint). GAE uses it to tell a
+# with (the authors' reward, as the shipped run's checkpoint stores it). GAE uses it to tell a
 # lucky episode from a good action. Below, one 20 s episode of the shipped policy in each of three
 # settings: the critic's prediction beside the return the episode actually paid (over the first
 # 10 s, where the return is not cut short by the episode's end). The critic sees only the

@@ -40,8 +40,9 @@ from examples import compare, rectangle
 # seed study (training seeds 0-4, 400 episodes each), all trained by PPO as it was before "PPO's
 # fixes" (some of their options have since been removed: RESULTS names the code that trains them);
 # beside them plain PPO after the fixes, with the robots coasting at random phases (the seed study
-# "Coasting at random phases": seeds 0-4, 400 episodes each) and the shipped policy, from the
-# held-out comparison (400 episodes). The drift=-200 run, which learnt to stand
+# "Coasting at random phases": seeds 0-4, 400 episodes each) and the shipped policy at both ends of
+# its stick, from "The stick" (full stick: 400 episodes; the precise stick: 100; the tape on
+# rectangle seeds 0-19). The drift=-200 run, which learnt to stand
 # still (0.006 m/s, no lap), is left out.
 
 # %%
@@ -79,7 +80,8 @@ fixed = np.array(plain_ppo_fixed)
 ax.scatter(fixed[:, 0], fixed[:, 1], marker="s", color="tab:purple",
            label="plain PPO now (random coasting phases), training seeds 0-4")
 ax.scatter(*controller, marker="*", s=250, color="black", label="projection controller")
-ax.scatter(0.168, 0.278, marker="D", color="tab:red", label="shipped policy (400 episodes)")
+shipped = np.array([(0.156, 0.220), (0.280, 1.309)])          # precise stick, full stick
+ax.plot(*shipped.T, "D-", color="tab:red", label="shipped policy: precise stick (left), full")
 ax.set_yscale("log")
 ax.set_xlim(0.1, 0.36)
 ax.set_ylim(0.1, 3.0)
@@ -131,9 +133,10 @@ plt.show()
 # ## Precision, live: two rectangle laps each
 #
 # Cross-track error round the rectangle on seeds 0 and 1 (the robot's start roll and pendulum
-# angle differ), each lap given 60 s. Over seeds 0-4 `docs/RESULTS.md` has the controller at
-# 0.210 m (one lap of five stalls) and the shipped policy at 0.278 m (one of five stalls too): on
-# the rectangle the learned policy is no more precise than the controller. Two laps are two
+# angle differ), each lap given 60 s, the stick at the precise gait (`rectangle.run`'s default on
+# flat ground). Over seeds 0-19 `docs/RESULTS.md` has the controller at 0.218 m (18 of 20 laps)
+# and the shipped policy at 0.220 m (20 of 20): at the precise stick as precise as the controller,
+# at full stick 1.31 m from the tape. Two laps are two
 # samples, and a single lap's time and error can differ from machine to machine, as the chaotic
 # closed loop amplifies the last bits of the arithmetic.
 
