@@ -41,8 +41,8 @@ class RecipeConfig:
     """Std of the noise added to the teacher's actions while collecting, so the data covers
     recoveries."""
     imitation_coef: float = 0.0
-    """Weight of the imitation term; 0.3-3 keeps the teacher's steering while PPO still moves the
-    policy where its advantages are clear. 0: none."""
+    """Weight of the imitation term; 0.3-6 keeps the teacher's steering while PPO still moves the
+    policy where its advantages are clear (the shipped stick policy: 6). 0: none."""
     imitation_end: float = 1.0
     """The imitation weight at the last iteration as a fraction of imitation_coef (linear); 0-1."""
     imitation_start: float = 0.0

@@ -127,9 +127,9 @@ plt.show()
 # %% [markdown]
 # ## Load the shipped policy
 #
-# The repository ships a policy trained with PPO and the stick's teacher recipe (about 25 minutes
-# on two cores; notebook 2 shows the training). `agent.load_policy()` loads it, so no lesson waits on
-# training. It is a controller like the projection controller: observation in, action out.
+# The repository ships a policy trained with PPO and the stick's teacher recipe (about 25
+# minutes on two cores; notebook 2 shows the training). `agent.load_policy()` loads it, so no
+# lesson waits on training. It is a controller like the projection controller: observation in, action out.
 
 # %%
 policy = agent.load_policy()                      # policies/rock_policy.pt

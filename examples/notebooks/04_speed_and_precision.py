@@ -41,8 +41,8 @@ from examples import compare, rectangle
 # fixes" (some of their options have since been removed: RESULTS names the code that trains them);
 # beside them plain PPO after the fixes, with the robots coasting at random phases (the seed study
 # "Coasting at random phases": seeds 0-4, 400 episodes each) and the shipped policy at both ends of
-# its stick, from "The stick" (full stick: 400 episodes; the precise stick: 100; the tape on
-# rectangle seeds 0-19). The drift=-200 run, which learnt to stand
+# its stick, from "Held-out comparison" (full stick: 400 episodes; the precise stick: 100; the
+# tape on rectangle seeds 0-19). The drift=-200 run, which learnt to stand
 # still (0.006 m/s, no lap), is left out.
 
 # %%
@@ -53,7 +53,8 @@ levers = {                                    # name: (v.d m/s, tape cross-track
     "imitation 0.3, drift -100": (0.159, 0.287), "gated imitation 4 rad/s": (0.193, 0.235),
     "gated, 1 M steps": (0.183, 0.261), "gated, 2 M steps": (0.159, 0.251),
     "gated, seed 1": (0.174, 0.219), "gated, seed 2": (0.164, 0.235),
-    "gated 8 rad/s": (0.194, 0.254), "shipped recipe, rough and tape": (0.147, 0.266),
+    "gated 8 rad/s": (0.194, 0.254),
+    "recipe shipped before the stick, rough and tape": (0.147, 0.266),
     "gated, rough x2": (0.177, 0.294), "privileged critic": (0.225, 0.679),
     "gated, privileged critic": (0.164, 0.239), "no forced coasting": (0.226, 0.656),
     "no coasting, heading -30": (0.138, 0.624), "tape only, flat": (0.168, 0.329),
