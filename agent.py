@@ -10,6 +10,7 @@ policy for another observation layout is refused instead of driving the robot wi
 inputs. A shipped policy (ship) is a checkpoint without the optimiser and random-number state.
 """
 import hashlib
+import io
 import math
 import os
 
@@ -150,17 +151,15 @@ def load_policy(path=SHIPPED_POLICY) -> PolicyController:
 def ship(checkpoint, path=SHIPPED_POLICY) -> str:
     """The policy part of a checkpoint (weights, shapes, observation definition, settings), without
     the optimiser and RNG state: what policies/ holds and load_policy reads; beside it the run's
-    log.csv as NAME_log.csv. Both written together, each to a temporary first."""
+    log.csv as NAME_log.csv, the two written together (firmware.write_together)."""
+    import firmware
     state = load_checkpoint(checkpoint)
     log = os.path.join(os.path.dirname(os.path.abspath(checkpoint)), "log.csv")
     log_bytes = open(log, "rb").read()                    # no log, no ship: FileNotFoundError
     keep = ("model", "hidden", "activation", "obs_spec", "obs_history", "config",
             "extension", "iteration", "steps", "elapsed_s", "early_digest", "early_kernels")
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    log_path = os.path.splitext(path)[0] + "_log.csv"
-    torch.save({key: state[key] for key in keep if key in state}, path + ".tmp")
-    with open(log_path + ".tmp", "wb") as f:
-        f.write(log_bytes)
-    os.replace(path + ".tmp", path)
-    os.replace(log_path + ".tmp", log_path)
+    policy = io.BytesIO()
+    torch.save({key: state[key] for key in keep if key in state}, policy)
+    firmware.write_together({path: policy.getvalue(),
+                             os.path.splitext(path)[0] + "_log.csv": log_bytes})
     return path

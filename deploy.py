@@ -262,8 +262,7 @@ def write_firmware(model_bytes, out_dir=FIRMWARE_DIR, source="(bytes)",
 VARIANTS = {"per-tensor": (False, 0.0), "per-channel": (True, 0.0),
             "per-channel, equalised": (True, 0.5)}   # name -> (per_channel, equalize_alpha)
 SHIPPED_VARIANT = "per-channel, equalised"
-"""What main ships: the one variant that met the largest error's first bound, 0.05, on every policy
-compared (docs/RESULTS.md, "int8 export")."""
+"""What main ships: the one variant within the first max bound, 0.05, on every policy compared."""
 
 
 def compare_variants(policy, calibration_obs, held_out_obs, variants=VARIANTS) -> dict:

@@ -168,8 +168,7 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
         status = (f"{result['time_s']:.1f} s, {result['mean_speed_m_s']:.2f} m/s" if completed
                   else f"not completed, {result['corners_reached']} of 4 corners")
         ax.set_title(f"{name}, {terrain}, {operator} operator, stick {stick:g}: {status}\n"
-                     f"cross-track RMS "
-                     f"{result['cross_track_rms_m']:.2f} m, max "
+                     f"cross-track RMS {result['cross_track_rms_m']:.2f} m, max "
                      f"{result['cross_track_max_m']:.2f} m")
         ax.legend(loc="center", fontsize=8)                  # inside the tape, off the path
         result["figure"] = fig
@@ -191,8 +190,7 @@ if __name__ == "__main__":
                         f"{rock.STICK_FULL} the fast one (default: precise on flat ground, full "
                         "on rough)")
     args = parser.parse_args()
-    args.stick = operator_stick(args.terrain) if args.stick is None else args.stick
-    if not rock.STICK_PRECISE <= args.stick <= rock.STICK_FULL:
+    if args.stick is not None and not rock.STICK_PRECISE <= args.stick <= rock.STICK_FULL:
         parser.error(f"--stick {args.stick}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
     examples.script_backend()
     run(args.controller, args.terrain, seed=args.seed, operator=args.operator,

@@ -129,7 +129,8 @@ plt.show()
 #
 # The repository ships a policy trained with PPO and the stick's teacher recipe (about 25
 # minutes on two cores; notebook 2 shows the training). `agent.load_policy()` loads it, so no
-# lesson waits on training. It is a controller like the projection controller: observation in, action out.
+# lesson waits on training. It is a controller like the projection controller: observation in,
+# action out.
 
 # %%
 policy = agent.load_policy()                      # policies/rock_policy.pt
