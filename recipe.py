@@ -60,6 +60,12 @@ class RecipeConfig:
     the resumed actor)."""
     teacher_ramp_rad: float = 0.5
     """Width of the ramp that replaces the teacher's jump at an error of +-pi; 0 keeps the jump."""
+    stall_gate_rad_s: float = 0.0
+    """The teacher is not imitated where it stalls: a shell rolling slower than this (|gyro_w|)
+    while the teacher's action is small (|a| < STALL_ACTION) is at rest with the pendulum on its
+    projection angle, a command along the shell's axis (the w_z singularity); the projection
+    teacher's weight fades linearly to 0 there (stall_gates) and PPO alone finds the way out.
+    0: off; 0.5-2."""
     critic_warmup_iterations: int = 0
     """First PPO iterations that train only the critic, so the cloned actor is not moved by the
     advantages of a value function that has not learnt yet; 0 or 10-50 after a warm start."""
@@ -70,7 +76,8 @@ class RecipeConfig:
             "imitation_coef": (0.0, 100.0),
             "imitation_end": (0.0, 1.0), "imitation_full_stick": (0.0, 1.0),
             "imitation_start": (0.0, 0.9),
-            "teacher_ramp_rad": (0.0, np.pi), "critic_warmup_iterations": (0, 1e6)})
+            "teacher_ramp_rad": (0.0, np.pi), "critic_warmup_iterations": (0, 1e6),
+            "stall_gate_rad_s": (0.0, 24.0)})
 
 
 def projection_actions(obs, ramp_rad=0.0) -> np.ndarray:
@@ -132,6 +139,23 @@ def stick_weights(obs, full_stick=1.0) -> np.ndarray:
     return (1.0 - (1.0 - full_stick) * rock.gait(obs[:, COMMAND_COLUMNS])).astype(np.float32)
 
 
+STALL_ACTION = 0.5
+"""The teacher's |action| below which a slow shell counts as stalled (stall_gates): at rest at the
+singularity the teacher asks for 0.03; starting from rest it asks for up to 1."""
+GYRO_W = rock.OBS_INDEX["gyro_w_rad_s"]
+
+
+def stall_gates(obs, teacher, gate_rad_s) -> np.ndarray:
+    """Each sample's weight (B,) on the projection teacher: max(|rolling rate| / gate_rad_s,
+    |teacher action| / STALL_ACTION) clipped to [0, 1], so 0 for a shell at rest whose teacher
+    asks for nothing, 1 wherever it rolls or the teacher asks for a swing (1 with gate_rad_s 0)."""
+    if not gate_rad_s:
+        return np.ones(len(obs), dtype=np.float32)
+    rolling = np.abs(obs[:, GYRO_W] / rock.OBS_SCALES[GYRO_W]) / gate_rad_s             # (B,)
+    asked = np.abs(np.asarray(teacher).reshape(-1)) / STALL_ACTION                     # (B,)
+    return np.clip(np.maximum(rolling, asked), 0.0, 1.0).astype(np.float32)
+
+
 class Recipe(train.Extension):
     """The teacher recipe as a train.Extension."""
 
@@ -163,11 +187,16 @@ class Recipe(train.Extension):
         if weight:
             obs = batch["obs"].numpy()
             teacher = torch.as_tensor(projection_actions(obs, c.teacher_ramp_rad))       # (B, 1)
-            per_sample = torch.as_tensor(stick_weights(obs, c.imitation_full_stick))      # (B,)
+            per_sample = stick_weights(obs, c.imitation_full_stick)                       # (B,)
+            gait = rock.gait(obs[:, COMMAND_COLUMNS]) if c.keep_fast_gait else 0.0       # (B,)
+            if c.stall_gate_rad_s:    # on the projection teacher's share only, not the copy's
+                stalls = stall_gates(obs, teacher.numpy(), c.stall_gate_rad_s)            # (B,)
+                per_sample = per_sample * (gait + (1 - gait) * stalls)
+            per_sample = torch.as_tensor(per_sample, dtype=torch.float32)
             if c.keep_fast_gait:
                 if self.fast is None:
                     self.fast = copy.deepcopy(self.model).requires_grad_(False)
-                gait = torch.as_tensor(rock.gait(obs[:, COMMAND_COLUMNS]), dtype=torch.float32)
+                gait = torch.as_tensor(gait, dtype=torch.float32)
                 with torch.no_grad():
                     fast = self.fast.mean(batch["obs"]).clamp(-1, 1)                      # (B, 1)
                 teacher = teacher + gait[:, None] * (fast - teacher)

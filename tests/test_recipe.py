@@ -119,6 +119,36 @@ def test_at_full_stick_with_imitation_full_stick_0_the_loss_is_ppos_alone():
     assert float(loss[1.0]) == pytest.approx(0.25 + 2.0 * 1.0)            # + 2 x (0 - 1)^2
 
 
+def test_the_stall_gate_drops_the_teacher_only_where_the_shell_rests_and_it_asks_for_little():
+    obs = np.zeros((4, rock.OBS_SIZE), np.float32)
+    gyro = rock.OBS_INDEX["gyro_w_rad_s"]
+    obs[:, gyro] = np.array([0.0, 0.5, 3.0, 0.0]) * rock.OBS_SCALES[gyro]  # rad/s, scaled
+    teacher = np.array([0.03, 0.0, 0.0, -1.0])        # at rest / slow / rolling / from rest
+    # max(|w| / 1 rad/s, |a| / 0.5): 0.06, 0.5, 1 (clipped), 1 (clipped)
+    assert np.allclose(recipe.stall_gates(obs, teacher, 1.0), [0.06, 0.5, 1.0, 1.0])
+    assert np.all(recipe.stall_gates(obs, teacher, 0.0) == 1.0)       # the default: off
+    with pytest.raises(ValueError, match="stall_gate_rad_s"):
+        recipe.RecipeConfig(stall_gate_rad_s=-1.0)
+
+
+def test_the_stall_gate_spares_the_fast_gaits_copy_at_full_stick():
+    obs = torch.zeros(2, rock.OBS_SIZE)
+    obs[0, rock.OBS_INDEX["command_x"]] = 0.5                             # precise stick
+    obs[1, rock.OBS_INDEX["command_x"]] = 1.0                             # full stick
+    obs[:, rock.OBS_INDEX["cos_projection_angle"]] = 1.0                  # theta = 0 = q: the
+    obs[:, rock.OBS_INDEX["cos_motor_angle"]] = 1.0                       # teacher asks for 0
+    model = agent.ActorCritic(hidden=(8,))
+    config = recipe.RecipeConfig(imitation_coef=1.0, keep_fast_gait=True, stall_gate_rad_s=1.0)
+    extension = recipe.Recipe(config, train.TrainConfig(total_steps=1000))
+    extension.model = model
+    with torch.no_grad():
+        fast = model.mean(obs).clamp(-1, 1)
+    mean = torch.full((2, 1), 0.5)                        # the actor, 0.5 from the teacher's 0
+    loss, _ = extension.minibatch_loss(torch.tensor(0.0), mean, None, {"obs": obs}, 0, 10)
+    # the resting precise sample is gated (0.0 x ...); the full-stick one still targets the copy
+    assert float(loss) == pytest.approx(float((0.5 - fast[1, 0]) ** 2) / 2, rel=1e-5)
+
+
 def test_the_imitation_begins_at_imitation_start():
     config = recipe.RecipeConfig(imitation_coef=2.0, imitation_start=0.5)
     # 11 iterations: progress 0, 0.4 before the start; 0.5, 1.0 from it on (imitation_end 1)
