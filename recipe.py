@@ -66,6 +66,10 @@ class RecipeConfig:
     projection angle, a command along the shell's axis (the w_z singularity); the projection
     teacher's weight fades linearly to 0 there (stall_gates) and PPO alone finds the way out.
     0: off; 0.5-2."""
+    stall_kick: float = 0.0
+    """With stall_gate_rad_s: where the teacher stalls it asks for this action instead (a swing
+    of the pendulum that tips the shell off the singularity; the projection action elsewhere,
+    blended by stall_gates), rather than not being imitated there. 0: no kick; -1 to 1."""
     critic_warmup_iterations: int = 0
     """First PPO iterations that train only the critic, so the cloned actor is not moved by the
     advantages of a value function that has not learnt yet; 0 or 10-50 after a warm start."""
@@ -77,7 +81,7 @@ class RecipeConfig:
             "imitation_end": (0.0, 1.0), "imitation_full_stick": (0.0, 1.0),
             "imitation_start": (0.0, 0.9),
             "teacher_ramp_rad": (0.0, np.pi), "critic_warmup_iterations": (0, 1e6),
-            "stall_gate_rad_s": (0.0, 24.0)})
+            "stall_gate_rad_s": (0.0, 24.0), "stall_kick": (-1.0, 1.0)})
 
 
 def projection_actions(obs, ramp_rad=0.0) -> np.ndarray:
@@ -191,7 +195,11 @@ class Recipe(train.Extension):
             gait = rock.gait(obs[:, COMMAND_COLUMNS]) if c.keep_fast_gait else 0.0       # (B,)
             if c.stall_gate_rad_s:    # on the projection teacher's share only, not the copy's
                 stalls = stall_gates(obs, teacher.numpy(), c.stall_gate_rad_s)            # (B,)
-                per_sample = per_sample * (gait + (1 - gait) * stalls)
+                if c.stall_kick:      # where it stalls the teacher kicks
+                    teacher = teacher + torch.as_tensor(1 - stalls)[:, None] * (c.stall_kick
+                                                                                 - teacher)
+                else:                 # where it stalls the teacher is not imitated
+                    per_sample = per_sample * (gait + (1 - gait) * stalls)
             per_sample = torch.as_tensor(per_sample, dtype=torch.float32)
             if c.keep_fast_gait:
                 if self.fast is None:

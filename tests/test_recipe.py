@@ -131,7 +131,7 @@ def test_the_stall_gate_drops_the_teacher_only_where_the_shell_rests_and_it_asks
         recipe.RecipeConfig(stall_gate_rad_s=-1.0)
 
 
-def test_the_stall_gate_spares_the_fast_gaits_copy_at_full_stick():
+def test_the_stall_gate_and_kick_spare_the_fast_gaits_copy_at_full_stick():
     obs = torch.zeros(2, rock.OBS_SIZE)
     obs[0, rock.OBS_INDEX["command_x"]] = 0.5                             # precise stick
     obs[1, rock.OBS_INDEX["command_x"]] = 1.0                             # full stick
@@ -147,6 +147,14 @@ def test_the_stall_gate_spares_the_fast_gaits_copy_at_full_stick():
     loss, _ = extension.minibatch_loss(torch.tensor(0.0), mean, None, {"obs": obs}, 0, 10)
     # the resting precise sample is gated (0.0 x ...); the full-stick one still targets the copy
     assert float(loss) == pytest.approx(float((0.5 - fast[1, 0]) ** 2) / 2, rel=1e-5)
+    kicking = recipe.Recipe(recipe.RecipeConfig(imitation_coef=1.0, keep_fast_gait=True,
+                                                stall_gate_rad_s=1.0, stall_kick=1.0),
+                            train.TrainConfig(total_steps=1000))
+    kicking.model = model
+    loss, _ = kicking.minibatch_loss(torch.tensor(0.0), mean, None, {"obs": obs}, 0, 10)
+    # the resting precise sample (gate 0: at rest, the teacher asks for 0) now targets the kick
+    assert float(loss) == pytest.approx(((0.5 - 1.0) ** 2 + float((0.5 - fast[1, 0]) ** 2)) / 2,
+                                        rel=1e-5)
 
 
 def test_the_imitation_begins_at_imitation_start():
