@@ -274,3 +274,23 @@ def test_compare_leaves_the_int8_model_out_without_the_deploy_extra(monkeypatch,
     assert sorted(compare.shipped_controllers()) == ["policy", "projection"]
     assert "int8 left out" in capsys.readouterr().out
     assert sorted(compare.shipped_controllers("runs/ppo/checkpoint.pt")) == ["policy", "projection"]
+
+
+def test_the_stall_watchdog_kicks_only_a_shell_at_rest_whose_controller_asks_for_nothing():
+    from examples import stall
+    at_rest = np.zeros(rock.OBS_SIZE, np.float32)
+    at_rest[rock.OBS_INDEX["command_x"]] = 0.5
+    at_rest[rock.OBS_INDEX["cos_projection_angle"]] = 1.0        # theta = 0 = q: error 0
+    at_rest[rock.OBS_INDEX["cos_motor_angle"]] = 1.0
+    rolling = at_rest.copy()
+    gyro = rock.OBS_INDEX["gyro_w_rad_s"]
+    rolling[gyro] = 3.0 * rock.OBS_SCALES[gyro]                   # 3 rad/s
+    asking = at_rest.copy()
+    asking[rock.OBS_INDEX["sin_projection_angle"]] = 1.0          # theta = pi / 2: asks for 1
+    asking[rock.OBS_INDEX["cos_projection_angle"]] = 0.0
+    assert [stall.stalled(o) for o in (at_rest, rolling, asking)] == [True, False, False]
+    watchdog = stall.Watchdog(lambda obs: np.array([0.25], np.float32), kick=-0.75)
+    assert [float(watchdog(o)[0]) for o in (at_rest, rolling, asking)] == [-0.75, 0.25, 0.25]
+    assert watchdog.kicked == 1
+    with pytest.raises(ValueError, match="kick=2"):
+        stall.Watchdog(watchdog, kick=2)
