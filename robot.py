@@ -206,7 +206,8 @@ def observation_frame(last_action, command, quat_xyzw, gyro_body_rad_s, motor_an
                       motor_velocity) -> np.ndarray:
     """One frame of paper Table 1, scaled and clipped to [-1, 1], in OBS_SPEC order.
 
-    The quaternion is given as (w, x, y, z) with w >= 0 (q and -q are the same rotation)."""
+    The frame holds the quaternion (given as quat_xyzw) as (w, x, y, z) with w >= 0 (q and -q are
+    the same rotation)."""
     x, y, z, w = quat_xyzw
     if w < 0:
         x, y, z, w = -x, -y, -z, -w

@@ -1,4 +1,4 @@
-"""Why a lap can stop at a corner: the stall at the projection angle's singularity, and a kick.
+"""Why a lap can stop at a corner: a stall of the projection controller's steering, and a kick.
 
     python examples/stall.py --seed 1                       # the controller: where it stops
     python examples/stall.py policy --seed 1                # the shipped policy
@@ -6,15 +6,15 @@
     python examples/stall.py runs/ship/checkpoint.pt --laps 20   # a checkpoint
 
 At a corner the corners operator turns the command by 90 degrees. A shell rolling along an edge
-has its motor axis w roughly across the edge, so the new command lies near the axis: the direction
-the shell rolls worst (docs/concepts/projection_controller.md, the singularity). At the precise
-stick, which steers as the projection controller does, the shell can come to rest there with the
-pendulum on its projection angle: the angle error is about 0, the controller asks for nothing,
-and, with the command near the axis, the pendulum's weight barely pulls towards it, so nothing
-moves again (recipe.stall_gates names the state: a shell rolling slower than 1 rad/s whose
-projection action is below 0.5). Measured in docs/RESULTS.md, "The stall at a corner".
+has its motor axis w roughly across the edge, so the new command lies near the axis, the direction
+a shell cannot roll in without turning first (docs/concepts/projection_controller.md). At the
+precise stick, which steers as the projection controller does, the shell can come to rest there
+with the pendulum on its projection angle: the angle error a degree or two, the controller asking
+for almost nothing, and nothing moving again for the rest of the lap (stalled() names the state:
+recipe.stall_gates below 0.5, a shell rolling slower than 0.5 rad/s whose projection action is
+below 0.25). Measured in docs/RESULTS.md, "The stall".
 
-run() follows one lap and prints the state where the robot stopped for good. --kick A wraps the
+run() follows one lap and prints the state the robot stopped in for good. --kick A wraps the
 controller in a watchdog that asks for the action A (a swing of the pendulum) while the robot is
 in that state, and laps() scores both over seeds 0 to N-1 with both operators at the stick (the
 precise one by default, where the stall is). The watchdog is a probe, not a controller the
@@ -32,7 +32,7 @@ import rock
 from examples import rectangle
 
 STALL_GATE_RAD_S = 1.0
-"""The rolling rate below which a shell whose controller asks for little counts as stalled."""
+"""recipe.stall_gates' rolling rate: its gate falls below 0.5 under half of it (0.5 rad/s)."""
 STALLED_S = 5.0
 """run() reports a stall the robot stayed in for at least this long."""
 
@@ -46,7 +46,8 @@ def make_controller(controller):
 
 
 def stalled(obs, gate_rad_s=STALL_GATE_RAD_S) -> bool:
-    """True where the shell rests at the singularity: recipe.stall_gates below 0.5."""
+    """True where recipe.stall_gates is below 0.5: rolling slower than gate_rad_s / 2 while the
+    projection controller asks for less than recipe.STALL_ACTION / 2."""
     obs = np.asarray(obs, dtype=np.float32).reshape(1, -1)
     return bool(recipe.stall_gates(obs, recipe.projection_actions(obs), gate_rad_s)[0] < 0.5)
 
@@ -77,17 +78,38 @@ class Recorder:
     def __init__(self, controller):
         self.controller, self.steps = controller, []
 
+    def reset(self):
+        self.steps = []
+        if hasattr(self.controller, "reset"):
+            self.controller.reset()
+
     def __call__(self, obs):
         action = self.controller(obs)
         self.steps.append((np.asarray(obs), float(np.asarray(action).reshape(-1)[0])))
         return action
 
 
+def stall_state(obs) -> dict:
+    """What the observation says of a stalled robot: its rolling rate, the angle error, the lean
+    of the motor axis w from horizontal, and the angle between the command and the line of w on
+    the ground (0: along the axis, 90: the rolling direction)."""
+    col = rock.OBS_INDEX
+    w, x, y, z = (obs[col[k]] for k in ("quat_w", "quat_x", "quat_y", "quat_z"))
+    motor_axis = rock.rotation_matrix([x, y, z, w])[:, 2]                # w in the world (3,)
+    command = obs[[col["command_x"], col["command_y"]]]
+    ground = max(float(np.linalg.norm(motor_axis[:2])), 1e-9)             # 0: the axis vertical
+    cosine = abs(motor_axis[:2] @ command) / (ground * float(np.linalg.norm(command)))
+    return {"rolling_rad_s": round(float(obs[col["gyro_w_rad_s"]]
+                                         / rock.OBS_SCALES[col["gyro_w_rad_s"]]), 3),
+            "angle_error_deg": round(float(np.degrees(rock.projection_error(obs)[0])), 1),
+            "motor_axis_lean_deg": round(float(np.degrees(np.arcsin(motor_axis[2]))), 1),
+            "command_to_axis_deg": round(float(np.degrees(np.arccos(min(cosine, 1.0)))), 1)}
+
+
 def run(controller="projection", seed=1, operator="corners", stick=rock.STICK_PRECISE) -> dict:
-    """One lap; the lap's figures and, if it ended stalled for STALLED_S, that state: when and
-    where it began, the rolling rate, the angle error, the action, the lean of the motor axis w
-    from horizontal, and the angle between the command and w's ground projection (0 or 180 deg:
-    along the axis, 90 deg: the rolling direction)."""
+    """One lap; its figures and, if it ended in the stalled state (stalled) for at least
+    STALLED_S, the stall: from when, where (and how far from the nearest corner), and the last
+    step's state (stall_state) with the action the controller gave it."""
     recorder = Recorder(make_controller(controller))
     lap = rectangle.run(recorder, seed=seed, plot=False, operator=operator, stick=stick)
     flags = [stalled(obs) for obs, _ in recorder.steps]
@@ -97,21 +119,12 @@ def run(controller="projection", seed=1, operator="corners", stick=rock.STICK_PR
     dt = rock.RockParams().control_period_s
     out = {"completed": lap["completed"], "time_s": lap["time_s"], "stall": None}
     if (len(flags) - start) * dt >= STALLED_S:
-        obs, action = recorder.steps[start]
-        col = rock.OBS_INDEX
-        w, x, y, z = (obs[col[k]] for k in ("quat_w", "quat_x", "quat_y", "quat_z"))
-        motor_axis = rock.rotation_matrix([x, y, z, w])[:, 2]              # w in the world (3,)
-        axis = motor_axis[:2]                                             # on the ground (2,)
-        command = obs[[col["command_x"], col["command_y"]]]
-        cosine = axis @ command / (np.linalg.norm(axis) * np.linalg.norm(command))
-        out["stall"] = {
-            "from_s": round(start * dt, 2), "position_m": lap["path"][start].round(2).tolist(),
-            "rolling_rad_s": round(float(obs[col["gyro_w_rad_s"]] / rock.OBS_SCALES[
-                col["gyro_w_rad_s"]]), 3),
-            "angle_error_deg": round(float(np.degrees(rock.projection_error(obs)[0])), 1),
-            "action": round(action, 3),
-            "motor_axis_lean_deg": round(float(np.degrees(np.arcsin(motor_axis[2]))), 1),
-            "command_to_axis_deg": round(float(np.degrees(np.arccos(np.clip(cosine, -1, 1)))), 1)}
+        obs, action = recorder.steps[-1]
+        where = lap["path"][-1]
+        corner = float(np.min(np.linalg.norm(rectangle.CORNERS - where, axis=1)))
+        out["stall"] = {"from_s": round(start * dt, 2), "position_m": where.round(2).tolist(),
+                        "corner_m": round(corner, 2), **stall_state(obs),
+                        "action": round(action, 3)}
     return out
 
 
@@ -150,8 +163,10 @@ if __name__ == "__main__":
     parser.add_argument("--operator", default="corners", choices=["tape", "corners"])
     parser.add_argument("--stick", type=float, default=rock.STICK_PRECISE)
     parser.add_argument("--laps", type=int, default=0,
-                        help="score seeds 0 to N-1 with and without the kick (default: one lap)")
-    parser.add_argument("--kick", type=float, default=1.0, help="the watchdog's action, -1 to 1")
+                        help="score seeds 0 to N-1 with and without the kick (default: one lap "
+                        "of --seed with --operator)")
+    parser.add_argument("--kick", type=float, default=1.0,
+                        help="with --laps: the watchdog's action, -1 to 1 (default 1)")
     parser.add_argument("--jobs", type=int, default=2, help="processes (one per core)")
     args = parser.parse_args()
     if args.controller not in ("projection", "policy", "int8") and not (
@@ -159,6 +174,10 @@ if __name__ == "__main__":
         parser.error(f"controller {args.controller!r}: projection, policy, int8 or a *.pt file")
     if not -1.0 <= args.kick <= 1.0:
         parser.error(f"--kick {args.kick}: must be an action in [-1, 1]")
+    if args.laps < 0 or args.jobs < 1:
+        parser.error(f"--laps {args.laps} must be >= 0 and --jobs {args.jobs} >= 1")
+    if not rock.STICK_PRECISE <= args.stick <= rock.STICK_FULL:
+        parser.error(f"--stick {args.stick}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
     if args.laps:
         print("| controller | kick | operator | laps | missed seeds | lap time (s) | cross-track "
               "RMS (m) |\n|---|---|---|---|---|---|---|")
