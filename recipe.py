@@ -12,6 +12,8 @@ Read it as a diff against train.py, which it reaches only through train.Extensio
     length (the stick), is 1 unless imitation_full_stick < 1 (stick_weights; the warm start
     clones the teacher at every deflection alike); none before imitation_start; with
     keep_fast_gait, full stick's teacher is a frozen copy of the actor taken when it begins;
+    with stall_gate_rad_s, the projection teacher is not imitated where it stalls (or, with
+    stall_kick, asks for a swing there: docs/RESULTS.md, "The stall", measured neither to help);
     and for the first critic_warmup_iterations only the critic learns (the actor keeps its cloning).
 The teacher is rock.ProjectionController with its jump from +1 to -1 at an angle error of +-pi made
 a ramp teacher_ramp_rad wide: a network that imitates the jump grows a slope so steep that the int8
@@ -62,10 +64,10 @@ class RecipeConfig:
     """Width of the ramp that replaces the teacher's jump at an error of +-pi; 0 keeps the jump."""
     stall_gate_rad_s: float = 0.0
     """The teacher is not imitated where it stalls: a shell rolling slower than this (|gyro_w|)
-    while the teacher's action is small (|a| < STALL_ACTION) is at rest with the pendulum on its
-    projection angle, a command along the shell's axis (the w_z singularity); the projection
-    teacher's weight fades linearly to 0 there (stall_gates) and PPO alone finds the way out.
-    0: off; 0.5-2."""
+    while the teacher's action is small (|a| < STALL_ACTION) may be at rest with the pendulum on
+    its projection angle and the command near the motor axis (docs/RESULTS.md, "The stall"); the
+    projection teacher's weight fades linearly to 0 there (stall_gates), leaving PPO to find the
+    way out. 0: off; 0.3-2."""
     stall_kick: float = 0.0
     """With stall_gate_rad_s: where the teacher stalls it asks for this action instead (a swing
     of the pendulum that tips the shell off the singularity; the projection action elsewhere,
