@@ -72,6 +72,9 @@ class RecipeConfig:
     """With stall_gate_rad_s: where the teacher stalls it asks for this action instead (a swing
     of the pendulum that tips the shell off the singularity; the projection action elsewhere,
     blended by stall_gates), rather than not being imitated there. 0: no kick; -1 to 1."""
+    stall_weight: float = 1.0
+    """With stall_kick: a stalled sample's imitation weight, times that of the others (scaled
+    by 1 - stall_gates); 1: the same as theirs."""
     critic_warmup_iterations: int = 0
     """First PPO iterations that train only the critic, so the cloned actor is not moved by the
     advantages of a value function that has not learnt yet; 0 or 10-50 after a warm start."""
@@ -83,7 +86,8 @@ class RecipeConfig:
             "imitation_end": (0.0, 1.0), "imitation_full_stick": (0.0, 1.0),
             "imitation_start": (0.0, 0.9),
             "teacher_ramp_rad": (0.0, np.pi), "critic_warmup_iterations": (0, 1e6),
-            "stall_gate_rad_s": (0.0, 24.0), "stall_kick": (-1.0, 1.0)})
+            "stall_gate_rad_s": (0.0, 24.0), "stall_kick": (-1.0, 1.0),
+            "stall_weight": (1.0, 100.0)})
 
 
 def projection_actions(obs, ramp_rad=0.0) -> np.ndarray:
@@ -200,6 +204,8 @@ class Recipe(train.Extension):
                 if c.stall_kick:      # where it stalls the teacher kicks
                     teacher = teacher + torch.as_tensor(1 - stalls)[:, None] * (c.stall_kick
                                                                                  - teacher)
+                    per_sample = per_sample * (1 + (c.stall_weight - 1) * (1 - stalls)
+                                               * (1 - gait))
                 else:                 # where it stalls the teacher is not imitated
                     per_sample = per_sample * (gait + (1 - gait) * stalls)
             per_sample = torch.as_tensor(per_sample, dtype=torch.float32)

@@ -155,6 +155,15 @@ def test_the_stall_gate_and_kick_spare_the_fast_gaits_copy_at_full_stick():
     # the resting precise sample (gate 0: at rest, the teacher asks for 0) now targets the kick
     assert float(loss) == pytest.approx(((0.5 - 1.0) ** 2 + float((0.5 - fast[1, 0]) ** 2)) / 2,
                                         rel=1e-5)
+    heavier = recipe.Recipe(recipe.RecipeConfig(imitation_coef=1.0, keep_fast_gait=True,
+                                                stall_gate_rad_s=1.0, stall_kick=1.0,
+                                                stall_weight=10.0),
+                            train.TrainConfig(total_steps=1000))
+    heavier.model = model
+    loss, _ = heavier.minibatch_loss(torch.tensor(0.0), mean, None, {"obs": obs}, 0, 10)
+    # the stalled sample counts 10 times; the full-stick one is not stalled's (gait 1): once
+    assert float(loss) == pytest.approx((10 * (0.5 - 1.0) ** 2
+                                         + float((0.5 - fast[1, 0]) ** 2)) / 2, rel=1e-5)
 
 
 def test_the_imitation_begins_at_imitation_start():
