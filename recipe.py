@@ -13,7 +13,7 @@ Read it as a diff against train.py, which it reaches only through train.Extensio
     clones the teacher at every deflection alike); none before imitation_start; with
     keep_fast_gait, full stick's teacher is a frozen copy of the actor taken when it begins;
     with stall_gate_rad_s, the projection teacher is not imitated where it stalls (or, with
-    stall_kick, asks for a swing there: docs/RESULTS.md, "The stall", measured neither to help);
+    stall_kick, asks for a swing there, weighted stall_weight: docs/RESULTS.md, "The stall");
     and for the first critic_warmup_iterations only the critic learns (the actor keeps its cloning).
 The teacher is rock.ProjectionController with its jump from +1 to -1 at an angle error of +-pi made
 a ramp teacher_ramp_rad wide: a network that imitates the jump grows a slope so steep that the int8
