@@ -74,7 +74,7 @@ class RecipeConfig:
     blended by stall_gates), rather than not being imitated there. 0: no kick; -1 to 1."""
     stall_weight: float = 1.0
     """With stall_kick: a stalled sample's imitation weight, times that of the others (scaled
-    by 1 - stall_gates); 1: the same as theirs."""
+    by 1 - stall_gates, and by 1 - gait with keep_fast_gait); 1: the same as theirs."""
     critic_warmup_iterations: int = 0
     """First PPO iterations that train only the critic, so the cloned actor is not moved by the
     advantages of a value function that has not learnt yet; 0 or 10-50 after a warm start."""
@@ -88,6 +88,10 @@ class RecipeConfig:
             "teacher_ramp_rad": (0.0, np.pi), "critic_warmup_iterations": (0, 1e6),
             "stall_gate_rad_s": (0.0, 24.0), "stall_kick": (-1.0, 1.0),
             "stall_weight": (1.0, 100.0)})
+        if self.stall_kick and not self.stall_gate_rad_s:
+            raise ValueError(f"stall_kick={self.stall_kick} needs stall_gate_rad_s > 0 (0.3-2)")
+        if self.stall_weight != 1.0 and not self.stall_kick:
+            raise ValueError(f"stall_weight={self.stall_weight} needs stall_kick != 0 (-1 to 1)")
 
 
 def projection_actions(obs, ramp_rad=0.0) -> np.ndarray:
@@ -151,7 +155,8 @@ def stick_weights(obs, full_stick=1.0) -> np.ndarray:
 
 STALL_ACTION = 0.5
 """The teacher's |action| below which a slow shell counts as stalled (stall_gates): at rest at the
-singularity the teacher asks for 0.03; starting from rest it asks for up to 1."""
+singularity the teacher asks for a few hundredths (docs/RESULTS.md, "The stall"); starting from
+rest it asks for up to 1."""
 GYRO_W = rock.OBS_INDEX["gyro_w_rad_s"]
 
 

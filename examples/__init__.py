@@ -32,7 +32,7 @@ def cli(doc, seed=True, outputs=True) -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     if seed:
         parser.add_argument(
-            "--seed", type=int, default=0, help="seed of the robot's start (default 0)"
+            "--seed", type=int, default=0, help="seed of the robot's start (default %(default)s)"
         )
     if outputs:
         parser.add_argument("--out-dir", default=None, help="where figures go (default runs/NAME)")

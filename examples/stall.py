@@ -3,21 +3,21 @@
     python examples/stall.py --seed 1                       # the controller: where it stops
     python examples/stall.py policy --seed 1                # the shipped policy
     python examples/stall.py policy --laps 20 --kick 1      # seeds 0-19, with and without a kick
-    python examples/stall.py runs/ship/checkpoint.pt --laps 20   # a checkpoint
+    python examples/stall.py CHECKPOINT --laps 20           # a run's (recipe.py --run-dir)
 
 At a corner the corners operator turns the command by 90 degrees. A shell rolling along an edge
 has its motor axis w roughly across the edge, so the new command lies near the axis, the direction
 a shell cannot roll in without turning first (docs/concepts/projection_controller.md). At the
 precise stick, which steers as the projection controller does, the shell can come to rest there
-with the pendulum on its projection angle: the angle error a degree or two, the controller asking
+with the pendulum on its projection angle: the angle error small, the controller asking
 for almost nothing, and nothing moving again for the rest of the lap (stalled() names the state:
 recipe.stall_gates below 0.5, a shell rolling slower than 0.5 rad/s whose projection action is
 below 0.25). Measured in docs/RESULTS.md, "The stall".
 
-run() follows one lap and prints the state the robot stopped in for good. --kick A wraps the
-controller in a watchdog that asks for the action A (a swing of the pendulum) while the robot is
-in that state, and laps() scores both over seeds 0 to N-1 with both operators at the stick (the
-precise one by default, where the stall is). The watchdog is a probe, not a controller the
+run() follows one lap and prints the state the robot stopped in for good. With --laps, --kick A
+wraps the controller in a watchdog that asks for the action A (a swing of the pendulum) while the
+robot is in that state, and laps() scores both over seeds 0 to N-1 with both operators at the
+stick (the precise one by default, where the stall is). The watchdog is a probe, not a controller the
 project ships: it shows what a policy must learn there (recipe.RecipeConfig.stall_kick
 tries to teach it).
 """

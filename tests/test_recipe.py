@@ -129,6 +129,10 @@ def test_the_stall_gate_drops_the_teacher_only_where_the_shell_rests_and_it_asks
     assert np.all(recipe.stall_gates(obs, teacher, 0.0) == 1.0)       # the default: off
     with pytest.raises(ValueError, match="stall_gate_rad_s"):
         recipe.RecipeConfig(stall_gate_rad_s=-1.0)
+    with pytest.raises(ValueError, match="stall_kick=1.0 needs stall_gate_rad_s"):
+        recipe.RecipeConfig(stall_kick=1.0)                         # a kick nowhere
+    with pytest.raises(ValueError, match="stall_weight=10.0 needs stall_kick"):
+        recipe.RecipeConfig(stall_gate_rad_s=1.0, stall_weight=10.0)  # a weight on nothing
 
 
 def test_the_stall_gate_and_kick_spare_the_fast_gaits_copy_at_full_stick():
