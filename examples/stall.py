@@ -17,9 +17,9 @@ below 0.25). Measured in docs/RESULTS.md, "The stall".
 run() follows one lap and prints the state the robot stopped in for good. With --laps, --kick A
 wraps the controller in a watchdog that asks for the action A (a swing of the pendulum) while the
 robot is in that state, and laps() scores both over seeds 0 to N-1 with both operators at the
-stick (the precise one by default, where the stall is). The watchdog is a probe, not a controller the
-project ships: it shows what a policy must learn there (recipe.RecipeConfig.stall_kick
-tries to teach it).
+stick (the precise one by default, where the stall is). The watchdog is a probe, not a
+controller the project ships: it shows what a policy must learn there
+(recipe.RecipeConfig.stall_kick tries to teach it).
 """
 import functools
 import multiprocessing
