@@ -45,11 +45,16 @@ def make_controller(controller):
     return rectangle.make_controller(controller)
 
 
+def stalled_steps(obs, gate_rad_s=STALL_GATE_RAD_S) -> np.ndarray:
+    """(B,) True where recipe.stall_gates is below 0.5 for a batch (B, 45): rolling slower than
+    gate_rad_s / 2 while the projection controller asks for less than recipe.STALL_ACTION / 2."""
+    obs = np.asarray(obs, dtype=np.float32)
+    return recipe.stall_gates(obs, recipe.projection_actions(obs), gate_rad_s) < 0.5
+
+
 def stalled(obs, gate_rad_s=STALL_GATE_RAD_S) -> bool:
-    """True where recipe.stall_gates is below 0.5: rolling slower than gate_rad_s / 2 while the
-    projection controller asks for less than recipe.STALL_ACTION / 2."""
-    obs = np.asarray(obs, dtype=np.float32).reshape(1, -1)
-    return bool(recipe.stall_gates(obs, recipe.projection_actions(obs), gate_rad_s)[0] < 0.5)
+    """stalled_steps for one observation (45,)."""
+    return bool(stalled_steps(np.reshape(obs, (1, -1)), gate_rad_s)[0])
 
 
 class Watchdog:
@@ -112,7 +117,7 @@ def run(controller="projection", seed=1, operator="corners", stick=rock.STICK_PR
     step's state (stall_state) with the action the controller gave it."""
     recorder = Recorder(make_controller(controller))
     lap = rectangle.run(recorder, seed=seed, plot=False, operator=operator, stick=stick)
-    flags = [stalled(obs) for obs, _ in recorder.steps]
+    flags = stalled_steps(np.stack([obs for obs, _ in recorder.steps]))                # (T,)
     start = len(flags)
     while start > 0 and flags[start - 1]:
         start -= 1
