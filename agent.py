@@ -1,5 +1,5 @@
-"""The learning agent: its actor-critic network, checkpoints read safely, the trained actor as a
-controller.
+"""The learning agent: its actor-critic network, the trained actor as a controller, and its
+checkpoints: saved, loaded safely, resumed and shipped.
 
     python -c "import agent, rock; print(agent.load_policy()(rock.RockEnv().reset(seed=0)[0]))"
 
@@ -7,19 +7,27 @@ A checkpoint (train.py writes one) is a dict of plain tensors and numbers, loade
 weights_only, so a file can never run code. It carries what rebuilds its network (nanoGPT's
 model_args: layer sizes, activation) and the observation definition it was trained on, so that a
 policy for another observation layout is refused instead of driving the robot with shuffled
-inputs. A shipped policy (ship) is a checkpoint without the optimiser and random-number state.
+inputs. A training checkpoint also holds the optimiser, both random-number states, the run's
+settings and progress, and the extension's learning state (recipe.py's frozen fast gait), all that
+the next update reads; a shipped policy (ship) is the policy part alone.
 """
+from dataclasses import asdict
+import csv
 import hashlib
 import io
 import math
 import os
+import random
+import signal
+import threading
+import time
 
-import configs  # first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import torch
 import torch.nn as nn
 
-import rock
+import cpu
+import robot
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SHIPPED_POLICY = os.path.join(HERE, "policies", "rock_policy.pt")
@@ -42,7 +50,7 @@ class ActorCritic(nn.Module):
     """Actor and critic MLPs; a state-independent log-std. The actor's mean, clipped to [-1, 1], is
     the policy."""
 
-    def __init__(self, obs_size=rock.OBS_SIZE, hidden=(512, 256, 128), activation="relu",
+    def __init__(self, obs_size=robot.OBS_SIZE, hidden=(512, 256, 128), activation="relu",
                  init_std=1.0):
         super().__init__()
 
@@ -74,10 +82,10 @@ class PolicyController:
 
     def __call__(self, obs):
         obs = np.asarray(obs, dtype=np.float32)
-        if obs.shape != (rock.OBS_SIZE,):
+        if obs.shape != (robot.OBS_SIZE,):
             raise ValueError(f"observation of shape {obs.shape}; the policy takes "
-                             f"({rock.OBS_SIZE},)")
-        threads = configs.set_threads("one observation")
+                             f"({robot.OBS_SIZE},)")
+        threads = cpu.set_threads("one observation")
         try:
             with torch.no_grad():
                 return self.model.actor(torch.from_numpy(obs)[None])[0].clamp(-1, 1).numpy()
@@ -103,14 +111,8 @@ def weights_digest(model: nn.Module) -> str:
 def network_record(model: ActorCritic) -> dict:
     """What rebuilds the network and checks its inputs (nanoGPT's model_args)."""
     return {"hidden": model.hidden, "activation": model.activation,
-            "obs_spec": [list(item) for item in rock.OBS_SPEC],
-            "obs_history": rock.OBS_HISTORY}
-
-
-def save_atomic(state, path):
-    tmp = path + ".tmp"
-    torch.save(state, tmp)
-    os.replace(tmp, path)  # a crash mid-write never leaves a half checkpoint
+            "obs_spec": [list(item) for item in robot.OBS_SPEC],
+            "obs_history": robot.OBS_HISTORY}
 
 
 def load_checkpoint(path) -> dict:
@@ -129,13 +131,13 @@ def load_checkpoint(path) -> dict:
     if missing:
         raise ValueError(f"{path}: not a rock checkpoint (missing {missing}); train.py writes them")
     spec = [tuple(item) for item in state["obs_spec"]]
-    ours = [tuple(item) for item in rock.OBS_SPEC]
-    if spec != ours or state["obs_history"] != rock.OBS_HISTORY:
+    ours = [tuple(item) for item in robot.OBS_SPEC]
+    if spec != ours or state["obs_history"] != robot.OBS_HISTORY:
         diff = next((f"position {k}: {a} here, {b} in the file"
                      for k, (a, b) in enumerate(zip(ours, spec)) if a != b),
                     f"{len(ours)} values here, {len(spec)} in the file")
-        raise ValueError(f"{path}: its observation definition differs from rock.OBS_SPEC ({diff}; "
-                         f"history {state['obs_history']} vs {rock.OBS_HISTORY}); retrain for it")
+        raise ValueError(f"{path}: its observation definition differs from robot.OBS_SPEC ({diff}; "
+                         f"history {state['obs_history']} vs {robot.OBS_HISTORY}); retrain for it")
     return state
 
 
@@ -151,8 +153,7 @@ def load_policy(path=SHIPPED_POLICY) -> PolicyController:
 def ship(checkpoint, path=SHIPPED_POLICY) -> str:
     """The policy part of a checkpoint (weights, shapes, observation definition, settings), without
     the optimiser and RNG state: what policies/ holds and load_policy reads; beside it the run's
-    log.csv as NAME_log.csv, the two written together (firmware.write_together)."""
-    import firmware
+    log.csv as NAME_log.csv, the two written together (write_together)."""
     state = load_checkpoint(checkpoint)
     log = os.path.join(os.path.dirname(os.path.abspath(checkpoint)), "log.csv")
     log_bytes = open(log, "rb").read()                    # no log, no ship: FileNotFoundError
@@ -160,6 +161,174 @@ def ship(checkpoint, path=SHIPPED_POLICY) -> str:
             "extension", "iteration", "steps", "elapsed_s", "early_digest", "early_kernels")
     policy = io.BytesIO()
     torch.save({key: state[key] for key in keep if key in state}, policy)
-    firmware.write_together({path: policy.getvalue(),
-                             os.path.splitext(path)[0] + "_log.csv": log_bytes})
+    write_together({path: policy.getvalue(), os.path.splitext(path)[0] + "_log.csv": log_bytes})
     return path
+
+
+EARLY_ITERATIONS = 2
+"""The weights after this many iterations are digested into the checkpoint, with the kernels that
+computed them (cpu.kernels): a test replays them to show that a run's command still trains what it
+trained, bit for bit where the kernels are the same."""
+LOG_COLUMNS = ["iteration", "steps", "steps_per_s", "sim_steps_per_s", "mean_return",
+               "velocity_along_m_s", "policy_loss", "value_loss", "entropy", "kl", "clip_fraction",
+               "explained_variance", "lr", "std", "elapsed_s"]
+"""The log's columns, one row per iteration: kl is the mean KL divergence of each minibatch's
+updated policy from the rollout's, clip_fraction the share of samples whose probability ratio left
+[1 - clip, 1 + clip], explained_variance how much of the returns' variance the critic predicted
+before the update."""
+
+class Run:
+    """A run's life in config.run_dir: its progress, checkpoint.pt and log.csv, resumed from
+    config.resume if set, and the signals that stop it. Inside `with run:`, Ctrl-C or SIGTERM asks
+    the run to stop when the iteration under way has ended (stop_signal), so the checkpoint it
+    leaves is always an iteration's end; a second one stops at once, the last checkpoint standing."""
+
+    def __init__(self, config, extension, model, optimizer):
+        self.config, self.extension, self.model, self.optimizer = config, extension, model, optimizer
+        self.iteration, self.steps, self.elapsed_before, self.lr = 0, 0, 0.0, config.learning_rate
+        self.early_digest = self.early_kernels = self.stop_signal = None
+        if config.resume:
+            state = check_resume(config.resume, asdict(config), config.__dataclass_fields__,
+                                 extension.settings())
+            self.iteration, self.steps, self.elapsed_before, self.lr = (
+                state[k] for k in ("iteration", "steps", "elapsed_s", "lr"))
+            if set(extension.settings()) != set(state.get("extension", {})):
+                raise ValueError(f"--resume {config.resume}: its extension settings are "
+                                 f"{sorted(state.get('extension', {}))}; resume it with the "
+                                 "script that wrote it")
+            restore(state, model, optimizer)
+            extension.load_state_dict(state.get("extension_state", {}), model)
+            self.early_digest, self.early_kernels = state.get("early_digest"), state.get(
+                "early_kernels")
+        os.makedirs(config.run_dir, exist_ok=True)
+        self.checkpoint = os.path.join(config.run_dir, "checkpoint.pt")
+        self.log_path = os.path.join(config.run_dir, "log.csv")
+        rows = list(csv.reader(open(self.log_path, newline=""))) if os.path.exists(
+            self.log_path) and self.iteration else []
+        keep = rows[:1] + [row for row in rows[1:] if row and int(row[0]) <= self.iteration]
+        text = io.StringIO()
+        csv.writer(text).writerows(keep)
+        write_together({self.log_path: text.getvalue()})
+        self.start = time.time()                 # rows after the checkpoint are trained again
+
+    def elapsed_s(self) -> float:
+        return self.elapsed_before + time.time() - self.start
+
+    def __enter__(self):
+        self.previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.previous[sig] = signal.signal(sig, self._stop)
+        self.log_file = open(self.log_path, "a", newline="")
+        self.writer = csv.writer(self.log_file)
+        if self.iteration == 0:
+            self.writer.writerow(LOG_COLUMNS)
+        return self
+
+    def _stop(self, signum, frame):
+        if self.stop_signal is not None:
+            raise KeyboardInterrupt(f"signal {signum} again: stopped at once")
+        self.stop_signal = signal.Signals(signum).name
+        print(f"{self.stop_signal}: stopping at the end of this iteration (again: at once)",
+              flush=True)
+
+    def log(self, row: dict):
+        """One row of LOG_COLUMNS (a dict keyed by them), after each iteration."""
+        self.writer.writerow([row[name] for name in LOG_COLUMNS])
+        if self.iteration == EARLY_ITERATIONS:
+            self.early_digest, self.early_kernels = weights_digest(self.model), cpu.kernels()
+
+    def save(self):
+        self.log_file.flush()
+        save_checkpoint(self.checkpoint, self.model, self.optimizer,
+                              config=asdict(self.config), extension=self.extension.settings(),
+                              extension_state=self.extension.state_dict(),
+                              iteration=self.iteration, steps=self.steps, lr=self.lr,
+                              elapsed_s=self.elapsed_s(), early_digest=self.early_digest,
+                              early_kernels=self.early_kernels)
+
+    def __exit__(self, kind, error, traceback):
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+        self.log_file.close()
+        return False
+
+
+def save_checkpoint(path, model, optimizer, **record):
+    """A training checkpoint: weights, optimiser, what rebuilds the network, both random-number
+    states and record (settings, progress, the extension's state); written atomically."""
+    state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), **record,
+             **network_record(model), "torch_rng": torch.get_rng_state(),
+             "numpy_rng": numpy_rng_state()}
+    data = io.BytesIO()
+    torch.save(state, data)
+    write_together({path: data.getvalue()})
+
+
+def restore(state, model, optimizer):
+    """A training checkpoint's weights, optimiser and random-number states put back."""
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    torch.set_rng_state(state["torch_rng"])
+    np.random.set_state(numpy_rng_state(state["numpy_rng"]))
+
+
+def seed_all(seed: int):
+    """Seeds Python's, numpy's and torch's random-number generators: all that a run draws from."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def numpy_rng_state(saved=None):
+    """numpy's global RNG state as plain tensors and numbers (what weights_only loading accepts), or
+    back from them."""
+    if saved is None:
+        name, keys, position, has_gauss, gauss = np.random.get_state()
+        return {"name": name, "keys": torch.as_tensor(keys.astype(np.int64)),
+                "position": int(position), "has_gauss": int(has_gauss), "gauss": float(gauss)}
+    return (saved["name"], saved["keys"].numpy().astype(np.uint32), saved["position"],
+            saved["has_gauss"], saved["gauss"])
+
+
+def check_resume(path, given: dict, fields, extension: dict | None = None) -> dict:
+    """The training checkpoint at path, checked for resuming: ValueError if it is a shipped policy,
+    was written with settings that fields (TrainConfig's) no longer has, or a given setting
+    (resume and total_steps excepted) or extension setting differs from its own."""
+    state = load_checkpoint(path)
+    if "optimizer" not in state:
+        raise ValueError(f"{path}: a shipped policy, not a training checkpoint (no optimiser "
+                         "state)")
+    saved, saved_extension = state["config"], state.get("extension", {})
+    unknown = sorted(set(saved) - set(fields))
+    if unknown:
+        raise ValueError(f"{path} was written by an older train.py (settings {unknown} are gone); "
+                         "it cannot be resumed, only loaded")
+    differ = {k: (v, saved.get(k)) for k, v in given.items()
+              if k not in ("resume", "total_steps") and saved.get(k) != v}
+    differ.update({k: (v, saved_extension.get(k)) for k, v in (extension or {}).items()
+                   if saved_extension.get(k) != v})
+    if differ:
+        raise ValueError(f"--resume {path}: the checkpoint was trained with other settings (given, "
+                         f"saved): {differ}; leave those flags out")
+    return state
+
+
+def write_together(contents: dict) -> list:
+    """Writes {path: text or bytes} as one unit, the library's one atomic write: every file goes to
+    a temporary beside it first, and only when all are written are they renamed into place (a
+    crash or a failure leaves the old set, never half a file)."""
+    temporary = []
+    try:
+        for path, data in contents.items():
+            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+            with open(f"{path}.tmp", "wb") as f:
+                temporary.append(f"{path}.tmp")
+                f.write(data.encode() if isinstance(data, str) else data)
+        for path in contents:
+            os.replace(f"{path}.tmp", path)
+    finally:
+        for tmp in temporary:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+    return list(contents)

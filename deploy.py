@@ -14,10 +14,13 @@ packages come with the deploy extra (pip install -e ".[deploy]", Linux x86_64).
 import argparse
 import importlib.util
 import os
+import re
 import sys
+import tempfile
 import time
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 
 _MISSING = [name for name in ("tensorflow", "tflite_micro")
@@ -29,6 +32,7 @@ if _MISSING:
 
 import agent
 import firmware
+import robot
 import rock
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -36,9 +40,9 @@ SHIPPED_MODEL = os.path.join(HERE, "policies", "rock_policy_int8.tflite")
 FIRMWARE_DIR = os.path.join(HERE, "firmware")
 MAX_ERROR = {"mean_abs_error": 0.01, "max_abs_error": 0.06, "input_step_max_error": 0.05}
 """Bounds a model must meet on held-out observations before it is written (actions in [-1, 1]).
-The largest error sits where the policy is steepest: the policy shipped before the stick peaked at
-0.0500 on one of 3332 held-out observations (0.036 of it from the int8 input step alone), and the
-bound on the largest error was 0.05 before it; the stick's policy peaks at 0.0279."""
+The largest error sits where the policy is steepest, and the int8 input step alone makes part of
+it (input_step_error): a policy steeper than these bounds allow needs retraining, not another
+weight scheme (docs/RESULTS.md, int8)."""
 
 
 def _tflm():
@@ -96,7 +100,7 @@ def _tf_actor(model: agent.ActorCritic, calibration_obs=None, alpha=0.0):
     biases = [tf.constant(b.astype(np.float32)) for b in biases]
     activation = {"relu": tf.nn.relu, "elu": tf.nn.elu, "tanh": tf.tanh}[model.activation]
 
-    @tf.function(input_signature=[tf.TensorSpec([1, rock.OBS_SIZE], tf.float32)])
+    @tf.function(input_signature=[tf.TensorSpec([1, robot.OBS_SIZE], tf.float32)])
     def actor(obs):
         x = obs
         for k, (w, b) in enumerate(zip(weights, biases)):
@@ -112,9 +116,9 @@ def export_int8(policy, calibration_obs, path=None, per_channel=True, equalize_a
     (N, 45); the hidden layers are first equalised (equalize(), exact in float) unless
     equalize_alpha is 0."""
     model = policy.model if isinstance(policy, agent.PolicyController) else policy
-    if model.actor[0].in_features != rock.OBS_SIZE:
+    if model.actor[0].in_features != robot.OBS_SIZE:
         raise ValueError(f"the policy takes {model.actor[0].in_features} observation values; "
-                         f"rock.OBS_SPEC defines {rock.OBS_SIZE}")
+                         f"robot.OBS_SPEC defines {robot.OBS_SIZE}")
     calibration_obs = check_observations(calibration_obs, "calibration_obs")
     import tensorflow as tf
     actor = _tf_actor(model, calibration_obs, equalize_alpha)
@@ -137,9 +141,9 @@ def check_observations(obs, name="obs", minimum=10) -> np.ndarray:
     """obs as float32 (N >= minimum, OBS_SIZE), every value finite and in [-1, 1], or ValueError
     naming the first bad row."""
     obs = np.asarray(obs, dtype=np.float32)
-    if obs.ndim != 2 or obs.shape[1] != rock.OBS_SIZE or len(obs) < minimum:
+    if obs.ndim != 2 or obs.shape[1] != robot.OBS_SIZE or len(obs) < minimum:
         raise ValueError(f"{name} has shape {obs.shape}; it must be (N >= {minimum}, "
-                         f"{rock.OBS_SIZE})")
+                         f"{robot.OBS_SIZE})")
     bad = np.flatnonzero(~np.all(np.isfinite(obs) & (np.abs(obs) <= 1.0), axis=1))
     if len(bad):
         raise ValueError(f"{name} row {bad[0]} has values outside [-1, 1] or not finite "
@@ -177,9 +181,9 @@ class Int8Policy:
         self.interpreter = _tflm().Interpreter.from_bytes(self.model_bytes, arena_size=arena_size)
         inp, out = self.interpreter.get_input_details(0), self.interpreter.get_output_details(0)
         shape = tuple(inp["shape"])
-        if shape != (1, rock.OBS_SIZE) or inp["dtype"] != np.int8 or out["dtype"] != np.int8:
+        if shape != (1, robot.OBS_SIZE) or inp["dtype"] != np.int8 or out["dtype"] != np.int8:
             raise ValueError(f"model input {shape} {inp['dtype']}, output {out['dtype']}: "
-                             f"expected int8 (1, {rock.OBS_SIZE}) -> int8")
+                             f"expected int8 (1, {robot.OBS_SIZE}) -> int8")
         self.input_scale = float(inp["quantization_parameters"]["scales"][0])
         self.input_zero_point = int(inp["quantization_parameters"]["zero_points"][0])
         self.output_scale = float(out["quantization_parameters"]["scales"][0])
@@ -187,17 +191,21 @@ class Int8Policy:
 
     def __call__(self, obs) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float32)
-        if obs.shape != (rock.OBS_SIZE,):
+        if obs.shape != (robot.OBS_SIZE,):
             raise ValueError(f"observation of shape {obs.shape}; the model takes "
-                             f"({rock.OBS_SIZE},)")
+                             f"({robot.OBS_SIZE},)")
         if not np.all(np.isfinite(obs)):            # int8 would silently read NaN as 0
             raise ValueError("observation has non-finite values at "
                              f"{np.flatnonzero(~np.isfinite(obs))}")
-        self.interpreter.set_input(quantize(obs, self.input_scale, self.input_zero_point)[None], 0)
-        self.interpreter.invoke()
-        q = int(self.interpreter.get_output(0)[0, 0])
+        q = self.invoke(quantize(obs, self.input_scale, self.input_zero_point))
         action = (q - self.output_zero_point) * self.output_scale
         return np.array([np.clip(action, -1.0, 1.0)], dtype=np.float32)
+
+    def invoke(self, q) -> int:
+        """The int8 output for int8 inputs q (45,): one inference, as the firmware runs it."""
+        self.interpreter.set_input(np.asarray(q, np.int8)[None], 0)
+        self.interpreter.invoke()
+        return int(self.interpreter.get_output(0)[0, 0])
 
 
 def action_errors(policy, int8: Int8Policy, obs) -> dict:
@@ -220,15 +228,32 @@ def input_step_error(policy, int8: Int8Policy, obs) -> float:
 
 
 def arena_bytes(model_bytes) -> int:
-    """The tensor arena (bytes) TFLM on this host uses for the model (firmware.arena_bytes)."""
-    return firmware.arena_bytes(_tflm().Interpreter.from_bytes(model_bytes, arena_size=1 << 20))
+    """The tensor arena (bytes) TFLM on this host uses for one inference of the model (given a
+    large arena): its RecordingMicroAllocator's total, which it prints on the C stderr (captured
+    here through a temporary file)."""
+    int8 = Int8Policy(model_bytes, arena_size=1 << 20)
+    int8.invoke(np.zeros(robot.OBS_SIZE, np.int8))
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+") as captured:
+        os.dup2(captured.fileno(), 2)
+        try:
+            int8.interpreter.print_allocations()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        captured.seek(0)
+        text = captured.read()
+    match = re.search(r"Arena allocation total (\d+) bytes", text)
+    if not match:
+        raise RuntimeError(f"TFLM did not report its arena use: {text[:200]!r}")
+    return int(match.group(1))
 
 
 def host_inference_us(int8: Int8Policy, n=2000) -> float:
     start = time.perf_counter()
     for _ in range(n):
-        int8.interpreter.set_input(np.zeros((1, rock.OBS_SIZE), np.int8), 0)
-        int8.interpreter.invoke()
+        int8.invoke(np.zeros(robot.OBS_SIZE, np.int8))
     return (time.perf_counter() - start) / n * 1e6
 
 
@@ -240,11 +265,7 @@ def firmware_files(model_bytes, source="(bytes)", station_mac="FF:FF:FF:FF:FF:FF
     arena = arena or arena_bytes(model_bytes)
     ops = model_ops(model_bytes)
     tests = quantize(firmware.selftest_inputs(), int8.input_scale, int8.input_zero_point)  # (4, 45)
-    outputs = []
-    for row in tests:
-        int8.interpreter.set_input(row[None], 0)
-        int8.interpreter.invoke()
-        outputs.append(int(int8.interpreter.get_output(0)[0, 0]))
+    outputs = [int8.invoke(row) for row in tests]
     return firmware.files(model_bytes, int8, ops, arena, tests, outputs, source, station_mac)
 
 
@@ -255,7 +276,7 @@ def write_firmware(model_bytes, out_dir=FIRMWARE_DIR, source="(bytes)",
     files = firmware_files(model_bytes, source, station_mac, arena)
     names = {"config": firmware.CONFIG_PATH, "model": firmware.MODEL_ARRAY_PATH}
     paths = {key: os.path.join(out_dir, name) for key, name in names.items()}
-    firmware.write_together({paths[key]: files[name] for key, name in names.items()})
+    agent.write_together({paths[key]: files[name] for key, name in names.items()})
     return {**paths, "arena_bytes": arena}
 
 
@@ -313,7 +334,7 @@ def main(checkpoint, station_mac="FF:FF:FF:FF:FF:FF", robot_mac=None, out_dir="r
         secrets_path = os.path.join(firmware_dir, firmware.SECRETS_PATH)
         existing = open(secrets_path).read() if os.path.exists(secrets_path) else None
         files[secrets_path] = firmware.secrets_file(robot_mac, existing)
-    written = firmware.write_together({model_path: model_bytes, **files})
+    written = agent.write_together({model_path: model_bytes, **files})
     print("wrote", ", ".join(written))
     return {**report, **errors, "macs": macs, "arena_bytes": arena, "written": written}
 

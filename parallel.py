@@ -11,17 +11,30 @@ bootstrapped from the state it was cut off in.
 import multiprocessing as mp
 import signal
 import sys
+from typing import NamedTuple
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import rock
+
+
+class Step(NamedTuple):
+    """What VecRock.step returns: one row per robot in each array, and the finished episodes."""
+    obs: np.ndarray                   # (N, 45) the next observations (a finished robot's new one)
+    reward: np.ndarray                # (N,)
+    terminated: np.ndarray            # (N,) bool: the simulation failed (no bootstrap)
+    truncated: np.ndarray             # (N,) bool: the time limit, not terminated (bootstrap)
+    final_obs: np.ndarray             # (N, 45) the observation each step ended on
+    along: np.ndarray                 # (N,) velocity along the command the action saw, m/s
+    coasting: np.ndarray              # (N,) bool: the action was forced to 0
+    finished_returns: list            # returns of the episodes that ended in this step
 
 
 def _worker(conn, env_specs):
     """One simulation process: steps its robots in turn, resets finished ones, returns arrays."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)          # Ctrl-C is the trainer's to handle
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])     # blocked while it started
     envs = [rock.RockEnv(**task) for task, _ in env_specs]
     obs = [env.reset(seed=seed)[0] for env, (_, seed) in zip(envs, env_specs)]
     total = [0.0] * len(envs)
@@ -52,8 +65,7 @@ def _worker(conn, env_specs):
 
 class VecRock:
     """Robots in num_workers processes, robot i built as RockEnv(**specs[i][0]) and first reset
-    with seed specs[i][1]; step(actions) -> (obs, rewards, terminated, truncated, final_obs,
-    velocity along the command the action saw, coasting), finished episodes' returns."""
+    with seed specs[i][1]; step(actions) -> a Step."""
 
     def __init__(self, specs, num_workers: int):
         if not 1 <= num_workers <= len(specs):
@@ -65,6 +77,9 @@ class VecRock:
         main = sys.modules["__main__"]
         hidden = {k: main.__dict__.pop(k) for k in ("__file__", "__spec__") if k in main.__dict__}
         main.__spec__ = None
+        # Ctrl-C in a terminal reaches every process of its group: a worker still starting would
+        # die of it, so SIGINT stays blocked until the worker ignores it.
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGINT])
         try:        # the workers need nothing of __main__: a script of notebook cells with no
             for share in self.shares:       # `if __name__ == "__main__"` is not run again in each
                 parent, child = context.Pipe()
@@ -75,6 +90,7 @@ class VecRock:
                 self.pipes.append(parent)
                 self.processes.append(process)
         finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
             del main.__spec__
             main.__dict__.update(hidden)
 
@@ -84,7 +100,7 @@ class VecRock:
             pipe.send(("observe", None))
         return np.concatenate([pipe.recv() for pipe in self.pipes])
 
-    def step(self, actions):
+    def step(self, actions) -> Step:
         for pipe, share in zip(self.pipes, self.shares):
             pipe.send(("step", actions[share]))
         parts, finished = [], []
@@ -92,7 +108,7 @@ class VecRock:
             columns, done = pipe.recv()
             parts.append(columns)
             finished += done
-        return [np.concatenate(column) for column in zip(*parts)], finished
+        return Step(*[np.concatenate(column) for column in zip(*parts)], finished)
 
     def close(self):
         for pipe, process in zip(self.pipes, self.processes):

@@ -6,8 +6,7 @@ the projection angle (eq. 1-2), the reward, and the projection controller.
 Body frame (shell.py): z is the motor axis w, x is u, y is v. The motor angle q is the pendulum's
 angle from u about w: the pendulum points along cos(q) u + sin(q) v. Everything here is a pure
 function of numbers, so it can be tested with hand-computed values, pasted into a notebook and run
-on the firmware's inputs; rock.py builds the robot from it in PyBullet (and re-exports its names:
-rock.RockParams is robot.RockParams).
+on the firmware's inputs; rock.py builds the robot from it in PyBullet.
 
 A controller is any callable obs (45,) -> action (1,) in [-1, 1] with an optional reset(); the
 action is the target motor velocity over ACTION_SCALE_RAD_S. The trained policy and the int8 model
@@ -15,8 +14,8 @@ share it.
 """
 from dataclasses import dataclass, field
 import math
+from typing import NamedTuple
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 import shell
@@ -144,6 +143,81 @@ class RockParams:
                              f"(>= 1) of physics_dt_s={self.physics_dt_s}; the ratio is "
                              f"{ratio:.6g}")
         return int(round(ratio))
+
+
+@dataclass
+class TaskConfig:
+    """What the environment asks of the """
+    terrain: str = "flat"
+    """"flat" or "rough" (a height field of 0.1 m cells, random heights)."""
+    randomize: bool = False
+    """Domain randomisation: friction 0.1-1, mass shift sigma 30 g, centre-of-mass shift sigma 1 cm,
+    kv 2-4."""
+    episode_s: float = 10.0
+    """Episode length: step() reports truncated=True after round(episode_s / control period)."""
+    command_period_s: tuple = (3.0, 5.0)
+    """The command is resampled after a uniform time in this range; None keeps it (set_command)."""
+    command_mode: str = "direction"
+    """"direction": a random unit vector resampled every command_period_s (the authors').
+    "waypoints": towards a random target point, recomputed every step, a new target once within
+    waypoint_radius_m (the rectangle's corner operator). "tape": towards the point tape_lookahead_m
+    beyond the robot on a tape laid from it in a random direction every command_period_s."""
+    waypoint_distance_m: tuple = (1.0, 3.0)
+    waypoint_radius_m: float = 0.2
+    tape_lookahead_m: float = 0.4
+    coast_steps: int = 100
+    """Of every coast_period steps, the first coast_steps force the action to 0; 0: off."""
+    coast_period: int = 400
+    coast_random_phase: bool = True
+    """Each episode starts at a random point of the coasting period, so parallel robots coast at
+    different times and every rollout mixes coasting and acting; False: each starts coasting."""
+    stick_range: tuple = (1.0, 1.0)
+    """Range of the stick's deflection (the command's length), drawn (uniform) with each new
+    random direction or waypoint: (1, 1) is full stick, the authors' task; (STICK_PRECISE, 1)
+    covers both gaits."""
+    max_lean_deg: float = 90.0
+    """Reset: the body leans 0..this about a random horizontal axis from lying on its side."""
+    terrain_size_m: float = 5.0
+    terrain_height_m: tuple = (0.003, 0.033)
+    reward_weights: dict = field(default_factory=lambda: dict(REWARD_WEIGHTS))
+
+    def __post_init__(self):
+        for name, allowed in (("terrain", ("flat", "rough")),
+                              ("command_mode", ("direction", "waypoints", "tape"))):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"TaskConfig.{name} = {getattr(self, name)!r} must be one of "
+                                 f"{allowed}")
+        shell.check_ranges(self, {"episode_s": (0.012, 1e5), "coast_steps": (0, 1e9),
+                                  "coast_period": (1, 1e9), "max_lean_deg": (0.0, 90.0),
+                                  "terrain_size_m": (1.5, 100.0), "waypoint_radius_m": (0.01, 10.0),
+                                  "tape_lookahead_m": (0.01, 10.0)})
+        if set(self.reward_weights) != set(REWARD_WEIGHTS):
+            raise ValueError(f"reward_weights has {sorted(self.reward_weights)}; it needs exactly "
+                             f"{sorted(REWARD_WEIGHTS)}")
+        for name, (low, high) in (("command_period_s", (0.012, 1e5)),
+                                  ("terrain_height_m", (0.0, 1.0)),
+                                  ("stick_range", (STICK_PRECISE, STICK_FULL)),
+                                  ("waypoint_distance_m", (0.1, self.terrain_size_m - 1.0))):
+            value = getattr(self, name)
+            if value is not None and not (len(value) == 2 and low <= value[0] <= value[1] <= high):
+                raise ValueError(f"TaskConfig.{name} = {value!r} must be (low, high) with "
+                                 f"{low} <= low <= high <= {high}")
+
+
+def episode_steps(task: TaskConfig, params: RockParams) -> int:
+    """The one time limit: control steps in an episode of task.episode_s."""
+    return int(round(task.episode_s / params.control_period_s))
+
+
+
+class State(NamedTuple):
+    """The shell's world pose and velocities, and the motor joint's angle and velocity."""
+    position: tuple
+    quat: tuple                    # (x, y, z, w), PyBullet's order
+    linear: tuple
+    angular: tuple
+    motor_angle: float
+    motor_velocity: float
 
 
 @dataclass(frozen=True)
@@ -339,11 +413,21 @@ def projection_error(obs) -> np.ndarray:
     return np.remainder(theta - motor + np.pi, 2 * np.pi) - np.pi
 
 
+def projection_law(error, rate=0.0, kp=20.0, kd=0.0, ramp_rad=0.0):
+    """The projection controller's action for angle errors e (any shape) and their rates: (kp e +
+    kd de/dt) / ACTION_SCALE_RAD_S, clipped to [-1, 1]. ramp_rad > 0 (the recipe's teacher) turns
+    the jump from +1 to -1 at e = +-pi into a ramp over the last ramp_rad on each side (|action|
+    <= (pi - |e|) / ramp_rad), which a network can imitate without growing a cliff."""
+    action = np.clip((kp * error + kd * rate) / ACTION_SCALE_RAD_S, -1.0, 1.0)
+    if ramp_rad > 0:
+        action = np.sign(error) * np.minimum(np.abs(action), (np.pi - np.abs(error)) / ramp_rad)
+    return action
+
+
 class ProjectionController:
     """Paper eq. 1-2 tracked by a PD loop on the angle error, as a target motor velocity.
 
-    From the observation alone: e = wrap(theta - q), action = (kp e + kd de/dt) / 21 rad/s,
-    clipped to [-1, 1]."""
+    From the observation alone: e = wrap(theta - q), action = projection_law(e, de/dt)."""
 
     def __init__(self, kp_rad_s_per_rad: float = 20.0, kd_rad_s_per_rad_s: float = 0.0,
                  dt_s: float = 0.012):
@@ -358,10 +442,9 @@ class ProjectionController:
         obs = np.asarray(obs, dtype=float).reshape(-1)
         if obs.shape != (OBS_SIZE,):
             raise ValueError(f"observation of {obs.size} values; the controller takes {OBS_SIZE} "
-                             "(rock.OBS_SPEC x OBS_HISTORY)")
+                             "(robot.OBS_SPEC x OBS_HISTORY)")
         error = float(projection_error(obs)[0])
         rate = 0.0 if self.previous_error is None \
             else math.remainder(error - self.previous_error, 2 * math.pi) / self.dt
         self.previous_error = error
-        target = self.kp * error + self.kd * rate
-        return np.array([np.clip(target / ACTION_SCALE_RAD_S, -1.0, 1.0)], dtype=np.float32)
+        return np.array([projection_law(error, rate, self.kp, self.kd)], dtype=np.float32)

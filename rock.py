@@ -2,117 +2,35 @@
 
     python -c "import rock; e = rock.RockEnv(coast_steps=0); e.reset(seed=0); print(e.step([1])[4])"
 
-The robot on paper (parameters, motor model, observation, reward, projection controller) is
-robot.py; its names are re-exported here, so rock.RockParams is robot.RockParams. This module builds
-it in PyBullet: the shell of shell.py (body frame: z is the motor axis w, x is u, y is v) as the
-base, the pendulum as one link on a revolute joint about z through the origin, its centre of mass
-at pendulum_offset_m along the link's x. The motor angle q is the joint angle. The only actuator is
-the authors' motor model (a velocity loop commanding a voltage, torque from the voltage and the
-back-EMF), applied as a torque every physics step; PyBullet's own joint motor is switched off.
+The robot on paper (parameters, task, motor model, observation, reward, projection controller) is
+robot.py; this module builds it in PyBullet: the shell of shell.py (body frame: z is the motor
+axis w, x is u, y is v) as the base, the pendulum as one link on a revolute joint about z through
+the origin, its centre of mass at pendulum_offset_m along the link's x; q is the joint angle. The
+only actuator is the authors' motor model (a velocity loop commanding a voltage, torque from the
+voltage and the back-EMF), a torque every physics step; PyBullet's joint motor is switched off.
 """
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 import math
 import os
 import sys
-from typing import NamedTuple
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import gymnasium
 import numpy as np
 import pybullet as p
 
+import robot
 import shell
-from robot import (ACTION_SCALE_RAD_S, DRIFT_TIME_S, OBS_HISTORY, OBS_INDEX,  # noqa: F401
-                   OBS_SCALES, OBS_SIZE, OBS_SPEC, REWARD_WEIGHTS, JumpManeuver,
-                   ProjectionController, RockParams, motor_torque, observation_frame,
-                   projection_angle, projection_error, quat_from_matrix, reward_terms,
-                   reward_weights, rotation_matrix, unit_command, volts_torque,
-                   STICK_DEAD_ZONE, STICK_FULL, STICK_PRECISE, gait, stick, stick_command)
-
-
-@dataclass
-class TaskConfig:
-    """What the environment asks of the robot."""
-    terrain: str = "flat"
-    """"flat" or "rough" (a height field of 0.1 m cells, random heights)."""
-    randomize: bool = False
-    """Domain randomisation: friction 0.1-1, mass shift sigma 30 g, centre-of-mass shift sigma 1 cm,
-    kv 2-4."""
-    episode_s: float = 10.0
-    """Episode length: step() reports truncated=True after round(episode_s / control period)."""
-    command_period_s: tuple = (3.0, 5.0)
-    """The command is resampled after a uniform time in this range; None keeps it (set_command)."""
-    command_mode: str = "direction"
-    """"direction": a random unit vector resampled every command_period_s (the authors').
-    "waypoints": towards a random target point, recomputed every step, a new target once within
-    waypoint_radius_m (the rectangle's corner operator). "tape": towards the point tape_lookahead_m
-    beyond the robot on a tape laid from it in a random direction every command_period_s."""
-    waypoint_distance_m: tuple = (1.0, 3.0)
-    waypoint_radius_m: float = 0.2
-    tape_lookahead_m: float = 0.4
-    coast_steps: int = 100
-    """Of every coast_period steps, the first coast_steps force the action to 0; 0: off."""
-    coast_period: int = 400
-    coast_random_phase: bool = True
-    """Each episode starts at a random point of the coasting period, so parallel robots coast at
-    different times and every rollout mixes coasting and acting; False: each starts coasting."""
-    stick_range: tuple = (1.0, 1.0)
-    """Range of the stick's deflection (the command's length), drawn (uniform) with each new
-    random direction or waypoint: (1, 1) is full stick, the authors' task; (STICK_PRECISE, 1)
-    covers both gaits."""
-    max_lean_deg: float = 90.0
-    """Reset: the body leans 0..this about a random horizontal axis from lying on its side."""
-    terrain_size_m: float = 5.0
-    terrain_height_m: tuple = (0.003, 0.033)
-    reward_weights: dict = field(default_factory=lambda: dict(REWARD_WEIGHTS))
-
-    def __post_init__(self):
-        if self.terrain not in ("flat", "rough"):
-            raise ValueError(f"terrain={self.terrain!r} must be 'flat' or 'rough'")
-        if self.command_mode not in ("direction", "waypoints", "tape"):
-            raise ValueError(f"command_mode={self.command_mode!r} must be 'direction', "
-                             "'waypoints' or 'tape'")
-        shell.check_ranges(self, {"episode_s": (0.012, 1e5), "coast_steps": (0, 1e9),
-                                  "coast_period": (1, 1e9), "max_lean_deg": (0.0, 90.0),
-                                  "terrain_size_m": (1.5, 100.0),
-                                  "waypoint_radius_m": (0.01, 10.0),
-                                  "tape_lookahead_m": (0.01, 10.0)})
-        if set(self.reward_weights) != set(REWARD_WEIGHTS):
-            raise ValueError(f"reward_weights has {sorted(self.reward_weights)}; it needs exactly "
-                             f"{sorted(REWARD_WEIGHTS)}")
-        for name, (low, high) in (("command_period_s", (0.012, 1e5)),
-                                  ("terrain_height_m", (0.0, 1.0)),
-                                  ("stick_range", (STICK_PRECISE, STICK_FULL))):
-            value = getattr(self, name)
-            if value is not None and not (len(value) == 2 and low <= value[0] <= value[1] <= high):
-                raise ValueError(f"TaskConfig.{name} = {value!r} must be (low, high) with "
-                                 f"{low} <= low <= high <= {high}")
-        low, high = self.waypoint_distance_m
-        if not 0.1 <= low <= high <= self.terrain_size_m - 1.0:
-            raise ValueError(f"waypoint_distance_m={self.waypoint_distance_m!r} must be "
-                             "(low, high) with 0.1 <= low <= high <= terrain_size_m - 1 = "
-                             f"{self.terrain_size_m - 1.0}")
-
-
-class State(NamedTuple):
-    """The shell's world pose and velocities, and the motor joint's angle and velocity."""
-    position: tuple
-    quat: tuple                    # (x, y, z, w), PyBullet's order
-    linear: tuple
-    angular: tuple
-    motor_angle: float
-    motor_velocity: float
 
 
 class RockEnv(gymnasium.Env):
-    """Observation: OBS_SIZE values in [-1, 1] (OBS_SPEC x OBS_HISTORY). Action: target motor
-    velocity / 21 rad/s. Keyword arguments beyond params and task set TaskConfig fields.
-    RockEnv.command is the command the policy sees (direction x the stick's deflection);
+    """Observation: robot.OBS_SIZE values in [-1, 1] (robot.OBS_SPEC x OBS_HISTORY). Action: the
+    target motor velocity / 21 rad/s. Keyword arguments beyond params and task set robot.TaskConfig
+    fields. RockEnv.command is the command the policy sees (direction x the stick's deflection);
     info["command"] is the unit direction the step's action saw, info["deflection"] its length."""
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 83}
 
-    def __init__(self, render_mode=None, params: RockParams | None = None,
-                 task: TaskConfig | None = None, **task_kw):
+    def __init__(self, render_mode=None, params: robot.RockParams | None = None,
+                 task: robot.TaskConfig | None = None, **task_kw):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode={render_mode!r} must be None or one of "
                              f"{self.metadata['render_modes']}")
@@ -123,37 +41,32 @@ class RockEnv(gymnasium.Env):
                                f"{os.environ.get('DISPLAY')!r} is not reachable); use 'rgb_array'")
         if not display:                   # so that check_env does not try the GUI headless
             self.metadata = {**self.metadata, "render_modes": ["rgb_array"]}
-        self.params = params or RockParams()
-        self.task = replace(task or TaskConfig(), **task_kw)
-        self.substeps = self.params.substeps()
-        self.max_steps = episode_steps(self.task, self.params)
+        self.params = prm = params or robot.RockParams()
+        self.task = replace(task or robot.TaskConfig(), **task_kw)
+        self.substeps, self.max_steps = prm.substeps(), robot.episode_steps(self.task, prm)
         self.render_mode = render_mode
         self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (1,), np.float32)
-        self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, (OBS_SIZE,), np.float32)
-        self.mesh = shell.make_shell(self.params.shape)
-        prm = self.params
+        self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, (robot.OBS_SIZE,), np.float32)
+        self.mesh = shell.make_shell(prm.shape)
         wall = shell.mass_properties(self.mesh, prm.shell_wall_mass_kg, prm.shape.wall_m)
         core = 0.4 * prm.core_mass_kg * prm.core_radius_m ** 2
         self.shell_inertia = np.diag(wall["inertia_kg_m2"]) + core      # off-diagonals are < 1e-7
         self.pendulum_inertia = 0.4 * prm.pendulum_mass_kg * prm.pendulum_radius_m ** 2
         self.client = cid = p.connect(p.GUI if render_mode == "human" else p.DIRECT)
-        self._closed = False
         p.setGravity(0, 0, -9.81, physicsClientId=cid)
         p.setPhysicsEngineParameter(fixedTimeStep=prm.physics_dt_s, numSubSteps=1,
                                     physicsClientId=cid)
         n_around, n_rings = prm.collision_resolution
-        coarse = replace(prm.shape, n_around=n_around, n_rings=n_rings)
-        self.collision_mesh = shell.make_shell(coarse)
+        self.collision_mesh = shell.make_shell(replace(prm.shape, n_around=n_around,
+                                                       n_rings=n_rings))
         self.shell_shape = p.createCollisionShape(         # a vertex list becomes its convex hull
             p.GEOM_MESH, vertices=self.collision_mesh.vertices.tolist(), physicsClientId=cid)
-        self.shell_visual = -1
-        if render_mode is not None:
-            self.shell_visual = p.createVisualShape(
-                p.GEOM_MESH, vertices=self.mesh.vertices.tolist(),
-                indices=self.mesh.faces.reshape(-1).tolist(), rgbaColor=[0.9, 0.6, 0.2, 1],
-                physicsClientId=cid)
+        self.shell_visual = -1 if render_mode is None else p.createVisualShape(
+            p.GEOM_MESH, vertices=self.mesh.vertices.tolist(),
+            indices=self.mesh.faces.reshape(-1).tolist(), rgbaColor=[0.9, 0.6, 0.2, 1],
+            physicsClientId=cid)
         self.ground = self.robot = self.terrain_shape = self._state = None
-        self.ground_offset_m = 0.0
+        self.ground_offset_m, self._closed = 0.0, False
 
     def _build_ground(self):
         cid, task = self.client, self.task
@@ -233,25 +146,21 @@ class RockEnv(gymnasium.Env):
         lowest = -(self.collision_mesh.vertices @ rotation.T)[:, 2].min()
         rough = self.task.terrain_height_m[1] if self.task.terrain == "rough" else 0.0
         position = [position_xy[0], position_xy[1], self.ground_offset_m + rough + lowest + 0.002]
-        return position, quat_from_matrix(rotation)
+        return position, robot.quat_from_matrix(rotation)
 
     def reset(self, *, seed=None, options=None):
         if self._closed:
             raise RuntimeError("RockEnv.reset() after close(): make a new RockEnv")
         super().reset(seed=seed)
-        options = dict(options or {})
-        allowed = {"command", "position", "motor_angle", "yaw"}
-        if set(options) - allowed:
-            raise ValueError(f"unknown reset options {sorted(set(options) - allowed)}; "
-                             f"allowed: {sorted(allowed)}")
-        _check_reset_options(options)
-        stick_given = stick_command(options["command"]) if "command" in options else None
+        options = _checked_reset_options(options)
+        if "command" in options:
+            robot.stick_command(options["command"])                # checked before any work
         rng, cid = self.np_random, self.client
         if self.ground is None or self.task.terrain == "rough":
             self._build_ground()
         self._build_robot(rng)
-        start_xy = options.get("position", (0.0, 0.0))
-        position, quat = self._random_pose(rng, start_xy, options.get("yaw"))
+        position, quat = self._random_pose(rng, options.get("position", (0.0, 0.0)),
+                                           options.get("yaw"))
         p.resetBasePositionAndOrientation(self.robot, position, quat, physicsClientId=cid)
         p.resetBaseVelocity(self.robot, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
         motor_angle = options.get("motor_angle", rng.uniform(-np.pi, np.pi))
@@ -261,7 +170,7 @@ class RockEnv(gymnasium.Env):
             angle = rng.uniform(-np.pi, np.pi)
             self.direction = np.array([np.cos(angle), np.sin(angle)])
         else:                                     # a centred stick at reset: coast, facing +x
-            self._take_stick(stick_given)
+            self.set_command(options["command"])
         self.steps = 0
         self.next_command_step = self._command_interval(rng)
         self.waypoint = self.tape = None
@@ -270,15 +179,16 @@ class RockEnv(gymnasium.Env):
         if self.task.command_mode == "waypoints" and "command" not in options:
             self._next_waypoint(np.asarray(position[:2]), rng)
             self.next_command_step = None
-        self.last_action = 0.0
-        self.last_motor_velocity, self.volts, self.mean_velocity = 0.0, 0.0, np.zeros(2)
+        self.last_action, self.last_motor_velocity, self.volts = 0.0, 0.0, 0.0
+        self.mean_velocity = np.zeros(2)
         self.coast_phase = 0                    # drawn last: the draws above stay as they were
         if self.task.coast_steps and self.task.coast_random_phase:
             self.coast_phase = int(rng.integers(self.task.coast_period))
         if "command" not in options:
             self._draw_deflection(rng)
         self._state = self.state()
-        self.history = [self._frame(self._state, rotation_matrix(self._state.quat))] * OBS_HISTORY
+        frame = self._frame(self._state, robot.rotation_matrix(self._state.quat))
+        self.history = [frame] * robot.OBS_HISTORY
         return self._observation(), self._info({}, self.direction, self.deflection)
 
     @property
@@ -287,47 +197,43 @@ class RockEnv(gymnasium.Env):
         return self.deflection * self.direction
 
     def _draw_deflection(self, rng):
-        """A new deflection from TaskConfig.stick_range with a new direction (low == high: no
-        draw, so the random stream is the one without a stick)."""
+        """A new deflection from stick_range (low == high: no draw, the stream stays as it was)."""
         low, high = self.task.stick_range
         self.deflection = float(rng.uniform(low, high)) if low < high else float(low)
 
     def _command_interval(self, rng):
+        """The step of the next random direction (None: the command is kept)."""
         if self.task.command_period_s is None:
             return None
-        low, high = self.task.command_period_s
-        return self.steps + int(round(rng.uniform(low, high) / self.params.control_period_s))
+        return self.steps + int(round(rng.uniform(*self.task.command_period_s)
+                                      / self.params.control_period_s))
 
     def _next_waypoint(self, position_xy, rng, attempts=1000):
-        """A target waypoint_distance_m away in a random direction, 0.5 m inside the
-        terrain's edge."""
-        limit = self.task.terrain_size_m / 2 - 0.5
+        """A target waypoint_distance_m away in a random direction, 0.5 m inside the edge."""
+        limit, distances = self.task.terrain_size_m / 2 - 0.5, self.task.waypoint_distance_m
         for _ in range(attempts):
-            angle = rng.uniform(-np.pi, np.pi)
-            distance = rng.uniform(*self.task.waypoint_distance_m)
+            angle, distance = rng.uniform(-np.pi, np.pi), rng.uniform(*distances)
             target = position_xy + distance * np.array([np.cos(angle), np.sin(angle)])
             if np.all(np.abs(target) <= limit):
                 self.waypoint = target
-                self.direction = unit_command(target - position_xy)
+                self.direction = robot.unit_command(target - position_xy)
                 return
         raise ValueError(f"no waypoint {self.task.waypoint_distance_m} m from "
-                         f"{position_xy.round(2)} "
-                         f"fits within +-{limit} m (terrain_size_m={self.task.terrain_size_m}) in "
-                         f"{attempts} tries; use shorter waypoint_distance_m or a larger terrain")
+                         f"{position_xy.round(2)} fits within +-{limit} m (terrain_size_m="
+                         f"{self.task.terrain_size_m}) in {attempts} tries; use shorter "
+                         "waypoint_distance_m or a larger terrain")
 
     def _update_command(self):
-        """The operator's command after a step: a new random direction when the command period is
-        up, then in tape mode the tape followed, in waypoint mode the waypoint."""
+        """The operator after a step: a new direction when its time is up; tape or waypoint."""
         if self.next_command_step is not None and self.steps >= self.next_command_step:
             self._new_direction()
-        if self.tape is not None:
-            self._follow_tape(self._position_xy())
-        elif self.waypoint is not None:
-            self._follow_waypoint(self._position_xy())
+        if self.tape is not None or self.waypoint is not None:
+            xy = np.asarray(p.getBasePositionAndOrientation(self.robot,
+                                                            physicsClientId=self.client)[0][:2])
+            self._follow_tape(xy) if self.tape is not None else self._follow_waypoint(xy)
 
     def _new_direction(self):
-        """A random direction and deflection until the next command period (and in tape mode a
-        new tape laid from the robot along it)."""
+        """A random direction and deflection (in tape mode a new tape laid from the robot)."""
         angle = self.np_random.uniform(-np.pi, np.pi)
         self.direction = np.array([np.cos(angle), np.sin(angle)])
         self.next_command_step = self._command_interval(self.np_random)
@@ -339,7 +245,7 @@ class RockEnv(gymnasium.Env):
         """Towards the point tape_lookahead_m beyond the robot's on the tape."""
         start, along = self.tape
         ahead = (position_xy - start) @ along + self.task.tape_lookahead_m
-        self.direction = unit_command(start + ahead * along - position_xy)
+        self.direction = robot.unit_command(start + ahead * along - position_xy)
 
     def _follow_waypoint(self, position_xy):
         """Towards the waypoint; within waypoint_radius_m of it, a new one and a new deflection."""
@@ -347,68 +253,55 @@ class RockEnv(gymnasium.Env):
             self._next_waypoint(position_xy, self.np_random)
             self._draw_deflection(self.np_random)
         else:
-            self.direction = unit_command(self.waypoint - position_xy)
-
-    def _position_xy(self) -> np.ndarray:
-        position = p.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)[0]
-        return np.asarray(position[:2])
+            self.direction = robot.unit_command(self.waypoint - position_xy)
 
     def set_command(self, vector):
-        """The operator's stick (rock.stick(direction, deflection)): a direction and a deflection
-        0-1, the command the policy sees being stick_command's. Inside STICK_DEAD_ZONE the action
-        is held at 0 (the authors' coasting; the last command stays in the observation); a policy
-        trained with both gaits (docs/concepts/the_stick.md) is precise from there to
-        STICK_PRECISE and blends towards its fast gait up to STICK_FULL."""
-        self._take_stick(stick_command(vector))
-
-    def _take_stick(self, command):
-        """stick_command's result as the state: None centres the stick (the command is kept),
-        else its direction and length."""
+        """The operator's stick (robot.stick(direction, deflection)), as robot.stick_command
+        gives it to the policy; inside STICK_DEAD_ZONE the action is held at 0 and the last
+        command stays in the observation (docs/concepts/the_stick.md)."""
+        command = robot.stick_command(vector)
         self.centred = command is None
         if command is not None:
             self.deflection = float(np.hypot(*command))
             self.direction = command / self.deflection
 
-    def state(self) -> State:
-        """The simulator's state now (see State)."""
+    def state(self) -> robot.State:
+        """The simulator's state now (see robot.State)."""
         cid = self.client
         position, quat = p.getBasePositionAndOrientation(self.robot, physicsClientId=cid)
         linear, angular = p.getBaseVelocity(self.robot, physicsClientId=cid)
         motor_angle, motor_velocity = p.getJointState(self.robot, 0, physicsClientId=cid)[:2]
-        return State(position, quat, linear, angular, motor_angle, motor_velocity)
+        return robot.State(position, quat, linear, angular, motor_angle, motor_velocity)
 
-    def _frame(self, state: State, rotation) -> np.ndarray:
-        """One observation frame of state; rotation = rotation_matrix(state.quat)."""
+    def _frame(self, state: robot.State, rotation) -> np.ndarray:
+        """One observation frame of state; rotation = robot.rotation_matrix(state.quat)."""
         gyro_body = rotation.T @ np.asarray(state.angular)
-        return observation_frame(self.last_action, self.command, state.quat, gyro_body,
-                                 state.motor_angle, state.motor_velocity)
+        return robot.observation_frame(self.last_action, self.command, state.quat, gyro_body,
+                                       state.motor_angle, state.motor_velocity)
 
     def _observation(self):
-        return np.concatenate(self.history).astype(np.float32)
+        return np.concatenate(self.history).astype(np.float32)                      # (45,)
 
     def _info(self, terms, direction, deflection, coasting=False):
-        """direction and deflection: the command the step's action saw (its reward's); coasting:
-        the action was forced to 0 (the coasting schedule or a centred stick), so the policy's
-        sample had no effect."""
+        """direction and deflection: the command the step's action saw; coasting: the action was
+        forced to 0 (_coasting), so the policy's sample had no effect."""
         s = self._state
         return {"reward_terms": terms, "command": direction.copy(), "deflection": deflection,
-                "position": np.array(s.position),
-                "velocity": np.array(s.linear), "motor_angle": s.motor_angle, "gain": self.gain,
-                "coasting": coasting}
+                "position": np.array(s.position), "velocity": np.array(s.linear),
+                "motor_angle": s.motor_angle, "gain": self.gain, "coasting": coasting}
 
     def step(self, action):
-        """Actuation, the operator's new command, then the observation, the reward against the
-        command the action saw, and termination."""
+        """A template of small methods (gym-pybullet-drones'): actuation, the operator's new
+        command, the observation, the reward against the command the action saw, termination."""
         if self._closed or self._state is None:
             raise RuntimeError("RockEnv.step() after close() or before reset(): reset() first "
                                "(after close(), on a new RockEnv)")
         action = np.asarray(action, dtype=float).reshape(-1)
         if action.shape != (1,) or not np.all(np.isfinite(action)):
             raise ValueError(f"action {action!r} must be one finite value in [-1, 1]")
-        coasting = self.centred or bool(self.task.coast_steps and (self.steps + self.coast_phase)
-                                        % self.task.coast_period < self.task.coast_steps)
-        a = 0.0 if coasting else float(np.clip(action[0], -1.0, 1.0))  # coasting: as the authors
-        self._actuate(a)                                                # trained
+        coasting = self._coasting()
+        a = 0.0 if coasting else float(np.clip(action[0], -1.0, 1.0))
+        self._actuate(a)
         self.steps += 1
         seen, seen_deflection, seen_tape = self.direction, self.deflection, self.tape
         self._update_command()
@@ -416,15 +309,14 @@ class RockEnv(gymnasium.Env):
         self.last_action = a
         self._state = state = self.state()
         self.last_motor_velocity = state.motor_velocity
-        truncated = self._truncated()
-        reason = self._terminated(state)
+        truncated, reason = self._truncated(), self._terminated(state)
         if reason:
-            info = self._info({}, seen, seen_deflection, coasting)
-            info["reason"] = reason
-            self.history = [np.zeros(len(OBS_SPEC))] * OBS_HISTORY
+            self.history = [np.zeros(len(robot.OBS_SPEC))] * robot.OBS_HISTORY
+            info = {**self._info({}, seen, seen_deflection, coasting), "reason": reason}
             return self._observation(), 0.0, True, False, info
-        rotation = rotation_matrix(state.quat)                       # body-to-world, once a step
+        rotation = robot.rotation_matrix(state.quat)                 # body-to-world, once a step
         self._observe(state, rotation)
+        self._keep_on_terrain(state)
         terms = self._reward(state, rotation, seen, seen_tape, a, previous_action,
                              previous_motor_velocity)
         if self.render_mode == "human":
@@ -432,36 +324,40 @@ class RockEnv(gymnasium.Env):
         return (self._observation(), float(sum(terms.values())), False, truncated,
                 self._info(terms, seen, seen_deflection, coasting))
 
+    def _coasting(self) -> bool:
+        """The action is forced to 0: a centred stick, or the authors' coasting schedule."""
+        task = self.task
+        return self.centred or bool(task.coast_steps and (self.steps + self.coast_phase)
+                                    % task.coast_period < task.coast_steps)
+
     def _actuate(self, a):
-        """One control period of the motor at target velocity a x ACTION_SCALE_RAD_S."""
-        target = a * ACTION_SCALE_RAD_S
+        """One control period of the motor at target velocity a x robot.ACTION_SCALE_RAD_S."""
+        target = a * robot.ACTION_SCALE_RAD_S
         if self.params.firmware_loop:       # V from the speed sensed at the step's start, late
             old, self.volts = self.volts, self.gain * (target - self.last_motor_velocity)
-            self._drive(lambda w: volts_torque(self.params, old, w), self.delay_substeps)
-            self._drive(lambda w: volts_torque(self.params, self.volts, w),
+            self.drive(lambda w: robot.volts_torque(self.params, old, w), self.delay_substeps)
+            self.drive(lambda w: robot.volts_torque(self.params, self.volts, w),
                         self.substeps - self.delay_substeps)
         else:
-            self._drive(lambda w: motor_torque(self.params, target, w, self.gain), self.substeps)
+            self.drive(lambda w: robot.motor_torque(self.params, target, w, self.gain),
+                       self.substeps)
 
-    def _observe(self, state: State, rotation):
-        """The newest frame into the history (after the terrain is kept under the robot)."""
-        frame = self._frame(state, rotation)
-        self._keep_on_terrain(state)
-        self.history = [frame] + self.history[:-1]
+    def _observe(self, state: robot.State, rotation):
+        """The newest frame into the history."""
+        self.history = [self._frame(state, rotation)] + self.history[:-1]
 
-    def _reward(self, state: State, rotation, command, tape, action, previous_action,
+    def _reward(self, state: robot.State, rotation, command, tape, action, previous_action,
                 previous_motor_velocity) -> dict:
-        """The reward terms (reward_terms) for the step that led to state, against the command
-        (and tape) the step's action saw."""
+        """robot.reward_terms of the step that led to state, against the command it saw."""
         velocity, dt = np.asarray(state.linear[:2]), self.params.control_period_s
-        self.mean_velocity += min(1.0, dt / DRIFT_TIME_S) * (velocity - self.mean_velocity)
+        self.mean_velocity += min(1.0, dt / robot.DRIFT_TIME_S) * (velocity - self.mean_velocity)
         w_roll = float(rotation[:, 2] @ np.asarray(state.angular))
         off = np.linalg.det([tape[1], state.position[:2] - tape[0]]) if tape is not None else 0.0
-        return reward_terms(velocity, command, action, previous_action, state.motor_velocity,
+        return robot.reward_terms(velocity, command, action, previous_action, state.motor_velocity,
                             previous_motor_velocity, w_roll, self.task.reward_weights, dt,
                             self.mean_velocity, float(off))
 
-    def _terminated(self, state: State) -> str:
+    def _terminated(self, state: robot.State) -> str:
         """Why the episode must end now (the simulation blew up), or "" to go on."""
         values = (*state.position, *state.quat, *state.linear, *state.angular)
         if not all(map(math.isfinite, values)):
@@ -477,24 +373,23 @@ class RockEnv(gymnasium.Env):
         """The time limit: episode_s is up."""
         return self.steps >= self.max_steps
 
-    def _drive(self, torque_at, substeps):
-        """The only actuator: each physics step, the motor torque at the joint's speed; step."""
-        cid, robot = self.client, self.robot
+    def drive(self, torque_at, substeps):
+        """The only actuator: each physics step, torque_at(joint speed) on the motor; sitl's too."""
+        cid, body = self.client, self.robot
         for _ in range(substeps):
-            velocity = p.getJointState(robot, 0, physicsClientId=cid)[1]
-            p.setJointMotorControl2(robot, 0, p.TORQUE_CONTROL, force=torque_at(velocity),
+            velocity = p.getJointState(body, 0, physicsClientId=cid)[1]
+            p.setJointMotorControl2(body, 0, p.TORQUE_CONTROL, force=torque_at(velocity),
                                     physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
 
     def apply_volts(self, volts: float, steps: int = 1):
-        """Open-loop voltage on the motor (no velocity loop) for steps control periods: the jump."""
+        """Open-loop volts on the motor (no velocity loop) for steps control periods: the jump."""
         if not math.isfinite(volts):
-            raise ValueError(f"volts={volts!r} must be finite (it is clipped to "
-                             f"+-{self.params.voltage_limit_v} V)")
-        self._drive(lambda w: volts_torque(self.params, volts, w), steps * self.substeps)
+            raise ValueError(f"volts={volts!r} must be finite (clipped to the voltage limit)")
+        self.drive(lambda w: robot.volts_torque(self.params, volts, w), steps * self.substeps)
         self._state = self.state()
 
-    def _keep_on_terrain(self, state: State):
+    def _keep_on_terrain(self, state: robot.State):
         """Rough terrain: a robot within 0.3 m of the edge is put back at the centre, as it was."""
         half = 0.5 * self.task.terrain_size_m - 0.3
         x, y, z = state.position
@@ -508,9 +403,9 @@ class RockEnv(gymnasium.Env):
     def render(self):
         if self._state is None:
             raise RuntimeError("RockEnv.render() before reset(): call reset() first")
+        cid = self.client
         if self.render_mode != "rgb_array":
             return None
-        cid = self.client
         view = p.computeViewMatrixFromYawPitchRoll(self._state.position, 0.8, 30, -30, 0, 2,
                                                    physicsClientId=cid)
         projection = p.computeProjectionMatrixFOV(50, 4 / 3, 0.05, 20, physicsClientId=cid)
@@ -524,36 +419,32 @@ class RockEnv(gymnasium.Env):
             self._closed = True
 
 
-def _check_reset_options(options):
-    """reset's position (finite x, y), yaw and motor_angle (finite radians); the command is the
-    stick's (stick_command checks it)."""
-    if "position" in options:
-        xy = np.asarray(options["position"], dtype=float).reshape(-1)
-        if xy.shape != (2,) or not np.all(np.isfinite(xy)):
-            raise ValueError(f"reset position {options['position']!r} must be a finite (x, y) "
-                             "in metres")
+def _checked_reset_options(options) -> dict:
+    """reset's options: position (finite x, y in metres), yaw and motor_angle (finite radians),
+    command (the stick's; stick_command checks it); ValueError for anything else."""
+    options, allowed = dict(options or {}), {"command", "position", "motor_angle", "yaw"}
+    if set(options) - allowed:
+        raise ValueError(f"unknown reset options {sorted(set(options) - allowed)}; allowed: "
+                         f"{sorted(allowed)}")
+    xy = np.asarray(options.get("position", (0.0, 0.0)), dtype=float).reshape(-1)
+    if xy.shape != (2,) or not np.all(np.isfinite(xy)):
+        raise ValueError(f"reset position {options['position']!r} must be a finite (x, y) in m")
     for name in ("yaw", "motor_angle"):
         if name in options and not (isinstance(options[name], (int, float, np.number))
                                     and math.isfinite(options[name])):
             raise ValueError(f"reset {name}={options[name]!r} must be a finite angle in radians")
-
-
-def episode_steps(task: TaskConfig, params: RockParams) -> int:
-    """The one time limit: control steps in an episode of task.episode_s."""
-    return int(round(task.episode_s / params.control_period_s))
+    return options
 
 
 def _display_available() -> bool:
     """True if DISPLAY names a local X server whose socket exists (or a remote one: not checked)."""
     if not sys.platform.startswith("linux"):
         return True
-    display = os.environ.get("DISPLAY", "")
-    host, _, number = display.partition(":")
-    if not number:
-        return False
-    return bool(host) or os.path.exists(f"/tmp/.X11-unix/X{number.split('.')[0]}")
+    host, _, number = os.environ.get("DISPLAY", "").partition(":")
+    socket = f"/tmp/.X11-unix/X{number.split('.')[0]}"
+    return bool(number) and (bool(host) or os.path.exists(socket))
 
 
 if "Rock-v0" not in gymnasium.registry:
-    gymnasium.register("Rock-v0", entry_point=RockEnv,
-                       max_episode_steps=episode_steps(TaskConfig(), RockParams()))
+    gymnasium.register("Rock-v0", entry_point=RockEnv, max_episode_steps=robot.episode_steps(
+        robot.TaskConfig(), robot.RockParams()))

@@ -18,7 +18,6 @@ The lower hemisphere uses a(psi - offset): it is the upper one turned 180 deg ab
 """
 from dataclasses import dataclass
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
 

@@ -6,22 +6,25 @@
 One iteration (after rsl_rl): act in num_envs robots for steps_per_env steps, store, compute GAE
 returns, then epochs x minibatches of clipped-surrogate updates with the learning rate adapted to a
 KL target. Simulation runs in num_workers processes, each stepping its share of the robots in turn.
-A recipe that adds to PPO (recipe.py) does so through one seam, the Extension class below.
+A recipe that adds to PPO (recipe.py) does so through one seam, the Extension class below. Every
+--flag is a TrainConfig field, its help the docstring under it (the CleanRL and nanoGPT way).
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 import argparse
+import ast
+import inspect
 import math
 import time
 
-import configs  # first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 import torch
 
 import agent
-import checkpoints
+import cpu
 import parallel
 import robot
-import rock
 import shell
 
 
@@ -29,8 +32,8 @@ import shell
 class TrainConfig:
     """PPO for RockEnv; the defaults are the authors' settings where the paper gives them."""
     total_steps: int = 1_050_000
-    """Environment steps in all (the authors: 52-180 million on a GPU); 1.05 M took 7.6-8.6
-    minutes on 2 idle cores, 0.5-5 million are worth a try."""
+    """Environment steps in all (the authors: 52-180 million on a GPU); 0.5-5 million are worth a
+    try on a laptop's cores."""
     num_envs: int = 32
     """Robots simulated in parallel; 16-64. More: steadier gradients, fewer updates per step."""
     num_workers: int = 2
@@ -45,11 +48,11 @@ class TrainConfig:
     coast: bool = True
     """Force the action to 0 for 100 of every 400 steps, as the authors trained."""
     gaits: bool = False
-    """Each command's length (the stick) drawn from rock.STICK_PRECISE to 1; see the_stick.md."""
+    """Each command's length (the stick) drawn from robot.STICK_PRECISE to 1; see the_stick.md."""
     randomize: bool = True
     """Domain randomisation (friction, masses, centres of mass, velocity-loop gain)."""
     reward: str = ""
-    """Reward weights to change, "name=value,..." over rock.REWARD_WEIGHTS; "" keeps them all."""
+    """Reward weights to change, "name=value,..." over robot.REWARD_WEIGHTS; "" keeps them all."""
     learning_rate: float = 1e-3
     """Initial Adam step size; 1e-4..3e-3. The KL rule adapts it."""
     desired_kl: float = 0.01
@@ -81,9 +84,11 @@ class TrainConfig:
     run_dir: str = "runs/default"
     """Where the checkpoint and CSV log go."""
     checkpoint_every: int = 10
-    """Iterations between checkpoints (also written at the end, on Ctrl-C and on SIGTERM)."""
+    """Iterations between checkpoints (also written at the end, and at the end of the iteration
+    that Ctrl-C or SIGTERM interrupts)."""
     resume: str = ""
-    """A checkpoint to continue from: its own settings are used, only total_steps may change."""
+    """A checkpoint to continue from: its own settings are used, only total_steps may change (a
+    larger one extends the run)."""
 
     def __post_init__(self):
         if self.num_envs * self.steps_per_env < 2 * self.minibatches:
@@ -156,19 +161,25 @@ def ppo_loss(mean, log_std, value, actions, old_log_prob, advantages, returns, a
 class Extension:
     """The seam through which a recipe adds to PPO; this base class is plain PPO.
 
-    warm_start runs once before the first iteration and returns (obs, environment steps it used);
-    minibatch_loss gets the PPO loss of one minibatch and returns (loss to minimise, whether the
-    learning rate adapts to the KL this minibatch)."""
+    warm_start runs once before a fresh run's first iteration and returns (obs, environment steps
+    it used); minibatch_loss gets the PPO loss of one minibatch and returns the loss to minimise;
+    settings is what the checkpoint records of the extension's configuration, state_dict its
+    learning state, which load_state_dict puts back when a run resumes."""
 
     def warm_start(self, model, envs, obs, config) -> tuple:
         return obs, 0
 
-    def minibatch_loss(self, loss, mean, value, batch: dict, iteration, iterations) -> tuple:
-        return loss, True
+    def minibatch_loss(self, model, loss, mean, batch: dict, iteration, iterations):
+        return loss
 
     def settings(self) -> dict:
-        """What the checkpoint records of the extension (recipe.py restores it on a resume)."""
         return {}
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict, model):
+        pass
 
 
 def robot_specs(config: TrainConfig, seed_offset: int = 0) -> list:
@@ -185,7 +196,7 @@ def robot_specs(config: TrainConfig, seed_offset: int = 0) -> list:
 def collect_rollout(model, envs, obs, steps):
     """steps x num_envs transitions with the stochastic policy; returns (buffer of (T, N) arrays,
     the next observations, returns of the episodes that finished)."""
-    configs.set_threads("rollout")
+    cpu.set_threads("rollout")
     buf = {k: np.zeros((steps, len(obs)), np.float32) for k in ("rewards", "values",
            "next_values", "terminated", "truncated", "log_prob", "along", "acted")}  # (T, N) each
     buf["obs"] = np.zeros((steps, *obs.shape), np.float32)                            # (T, N, 45)
@@ -195,17 +206,18 @@ def collect_rollout(model, envs, obs, steps):
         for t in range(steps):
             mean, value = model(torch.as_tensor(obs))                                # (N, 1), (N,)
             action = mean + model.log_std.exp() * torch.randn_like(mean)              # (N, 1)
-            columns, finished = envs.step(action.numpy())
-            next_obs, reward, terminated, truncated, final, along, coasting = columns
-            finished_returns += finished
+            step = envs.step(action.numpy())
+            finished_returns += step.finished_returns
             buf["obs"][t], buf["actions"][t], buf["values"][t] = obs, action.numpy(), value.numpy()
             buf["log_prob"][t] = gaussian_log_prob(action, mean, model.log_std).numpy()
-            buf["rewards"][t], buf["along"][t], buf["acted"][t] = reward, along, ~coasting
-            buf["terminated"][t], buf["truncated"][t] = terminated, truncated
+            buf["rewards"][t], buf["along"][t] = step.reward, step.along
+            buf["acted"][t] = ~step.coasting
+            buf["terminated"][t], buf["truncated"][t] = step.terminated, step.truncated
             # Critical: bootstrap a cut-off episode from the value of the state it was cut off in.
-            if truncated.any():
-                buf["next_values"][t] = model.critic(torch.as_tensor(final)).squeeze(-1).numpy()
-            obs = next_obs
+            if step.truncated.any():
+                final = torch.as_tensor(step.final_obs)
+                buf["next_values"][t] = model.critic(final).squeeze(-1).numpy()
+            obs = step.obs
         # V(s_{t+1}): the next step's value, or where an episode ended the final state's (above)
         ended = np.maximum(buf["terminated"], buf["truncated"]) > 0
         last = model.critic(torch.as_tensor(obs)).squeeze(-1).numpy()[None]
@@ -223,7 +235,7 @@ def explained_variance(values, returns) -> float:
 
 def update(model, optimizer, buf, config, extension, iteration, iterations, lr) -> tuple:
     """epochs x minibatches of PPO updates on one rollout; returns (mean loss parts, new lr)."""
-    configs.set_threads("update")
+    cpu.set_threads("update")
     T, N = buf["rewards"].shape
     advantages, returns = compute_gae(buf["rewards"], buf["values"], buf["next_values"],
                                       buf["terminated"], buf["truncated"], config.gamma,
@@ -245,7 +257,7 @@ def update(model, optimizer, buf, config, extension, iteration, iterations, lr) 
             loss, parts = ppo_loss(mean, model.log_std, value, mb["actions"], mb["log_prob"],
                                    mb["advantages"], mb["returns"], mb["acted"], config.clip,
                                    config.value_coef, config.entropy_coef)
-            loss, adapt = extension.minibatch_loss(loss, mean, value, mb, iteration, iterations)
+            loss = extension.minibatch_loss(model, loss, mean, mb, iteration, iterations)
             # KL of the minibatch's new policy from the rollout's (Gaussians: closed form), over
             # the samples that acted; the learning rate follows it (rsl_rl's adaptive rule).
             with torch.no_grad():
@@ -253,7 +265,7 @@ def update(model, optimizer, buf, config, extension, iteration, iterations, lr) 
                 each = (torch.log(std / old_std) + (old_std ** 2 + (old_mean[index] - mean) ** 2)
                         / (2 * std ** 2) - 0.5).sum(-1)
                 parts["kl"] = float((each * mb["acted"]).sum() / mb["acted"].sum().clamp(min=1))
-            if config.desired_kl > 0 and adapt:
+            if config.desired_kl > 0:
                 if parts["kl"] > 2 * config.desired_kl:
                     lr = max(1e-5, lr / 1.5)
                 elif 0 < parts["kl"] < config.desired_kl / 2:
@@ -282,16 +294,17 @@ def train(config: TrainConfig, extension: Extension | None = None, stop_after: i
     """Trains, printing one line per iteration; returns the final figures and the checkpoint
     path. stop_after > 0 stops after that many iterations (a test replays a run's first ones)."""
     extension = extension or Extension()
-    checkpoints.seed_all(config.seed)             # everything seeded in one place
+    agent.seed_all(config.seed)                   # everything seeded in one place
     model = agent.ActorCritic(hidden=agent.hidden_sizes(config.hidden), init_std=config.init_std,
                               activation=config.activation)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
-    run = checkpoints.Run(config, extension.settings(), model, optimizer)  # or resumes one
+    run = agent.Run(config, extension, model, optimizer)             # or resumes one
     batch = config.num_envs * config.steps_per_env
-    envs = parallel.VecRock(robot_specs(config, run.iteration), config.num_workers)
-    returns_seen, parts = [], {}
+    returns_seen, parts, envs = [], {}, None
     try:
         with run:
+            # a resumed run's robots start new episodes, seeded apart from the first ones
+            envs = parallel.VecRock(robot_specs(config, run.iteration), config.num_workers)
             obs = envs.observations()
             if run.iteration == 0:
                 obs, warm_steps = extension.warm_start(model, envs, obs, config)
@@ -325,22 +338,36 @@ def train(config: TrainConfig, extension: Extension | None = None, stop_after: i
                            if k != "explained_variance"):
                     raise FloatingPointError(f"iteration {run.iteration}: the loss is not finite "
                                              f"({parts}); lower learning_rate or entropy_coef")
-                if run.iteration % config.checkpoint_every == 0:
+                if run.iteration % config.checkpoint_every == 0 or run.stop_signal:
                     run.save()
-            run.save()
+                if run.stop_signal:
+                    print(f"stopped: checkpoint at iteration {run.iteration} in {run.checkpoint};"
+                          f" go on with --resume {run.checkpoint}", flush=True)
+                    break
+            else:
+                run.save()
     finally:
-        envs.close()
+        if envs is not None:
+            envs.close()
     return {"checkpoint": run.checkpoint, "log": run.log_path, "iteration": run.iteration,
-            "steps": run.steps, "elapsed_s": run.elapsed_s(), "first_losses": parts}
+            "steps": run.steps, "elapsed_s": run.elapsed_s(), "first_losses": parts,
+            "stopped_by": run.stop_signal}
+
+
+def fields_of(cls) -> list:
+    return [f.name for f in fields(cls)]
 
 
 def resume_config(path, total_steps=None, given: dict | None = None) -> TrainConfig:
-    """The TrainConfig a checkpoint was trained with, set to resume from it (optionally longer);
-    given settings (flags) may not contradict it (checkpoints.check_resume)."""
+    """The TrainConfig a checkpoint was trained with, set to resume from it, longer with a larger
+    total_steps; given settings (flags) may not contradict it (agent.check_resume)."""
     given = {**(given or {}), **({"total_steps": total_steps} if total_steps else {})}
-    saved = checkpoints.check_resume(path, given, TrainConfig.__dataclass_fields__)["config"]
-    return TrainConfig(**{**saved, "resume": str(path),
-                          "total_steps": given.get("total_steps") or saved["total_steps"]})
+    state = agent.check_resume(path, given, fields_of(TrainConfig))
+    total = given.get("total_steps") or state["config"]["total_steps"]
+    if state["steps"] >= total:
+        raise ValueError(f"{path} has already trained {state['steps']} steps: give a total_steps "
+                         f"above that to go on (it is {total})")
+    return TrainConfig(**{**state["config"], "resume": str(path), "total_steps": total})
 
 
 def config_from_args(args: dict) -> TrainConfig:
@@ -350,10 +377,34 @@ def config_from_args(args: dict) -> TrainConfig:
     return resume_config(resume, args.get("total_steps"), args) if resume else TrainConfig(**args)
 
 
+def field_docs(cls) -> dict:
+    """The docstring under each field of a dataclass (read from the source: help and code agree)."""
+    tree = ast.parse(inspect.getsource(cls).lstrip())
+    body, docs = tree.body[0].body, {}
+    for node, following in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(following, ast.Expr) \
+                and isinstance(following.value, ast.Constant):
+            docs[node.target.id] = " ".join(following.value.value.split())
+    return docs
+
+
+def add_config_flags(parser, cls):
+    """One --flag per dataclass field, with its docstring and default as help."""
+    docs = field_docs(cls)
+    for f in fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        text = f"{docs.get(f.name, '')} (default: {f.default})"
+        if f.type in (bool, "bool"):
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction,
+                                default=argparse.SUPPRESS, help=text)
+        else:
+            parser.add_argument(flag, type=type(f.default), default=argparse.SUPPRESS, help=text)
+
+
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    configs.add_config_flags(parser, TrainConfig)
+    add_config_flags(parser, TrainConfig)
     try:
         print(train(config_from_args(vars(parser.parse_args()))))
     except ValueError as error:

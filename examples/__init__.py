@@ -7,6 +7,8 @@ docs/ holds for the README.
 import argparse
 import os
 
+import robot
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DOCS = os.path.join(REPO, "docs")
 
@@ -46,3 +48,20 @@ def script_backend():
     """Scripts save files and need no window: the non-interactive backend (never in run())."""
     import matplotlib
     matplotlib.use("Agg")
+
+
+def check_stick(stick, name="stick") -> float:
+    """stick (the deflection an example drives at) if it is in [STICK_PRECISE, STICK_FULL], else
+    ValueError naming it and the range: the one stick check of the examples."""
+    if not (isinstance(stick, (int, float)) and robot.STICK_PRECISE <= stick <= robot.STICK_FULL):
+        raise ValueError(f"{name}={stick!r} must be in [{robot.STICK_PRECISE}, "
+                         f"{robot.STICK_FULL}] (the precise gait to full stick)")
+    return float(stick)
+
+
+def stick_arg(text) -> float:
+    """argparse's type for --stick: a number checked by check_stick."""
+    try:
+        return check_stick(float(text))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error).replace("stick=", "")) from None

@@ -8,11 +8,13 @@ no observation, no reward). Their ratio is what the Python around the physics co
 import multiprocessing
 import time
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 import pybullet as p
 
 import examples
+import robot
 import rock
 
 
@@ -21,7 +23,7 @@ def run(steps=3000, terrains=("flat", "rough")) -> dict:
     for terrain in terrains:
         env = rock.RockEnv(terrain=terrain, coast_steps=0)
         obs, _ = env.reset(seed=0)
-        controller = rock.ProjectionController()
+        controller = robot.ProjectionController()
         start = time.perf_counter()
         for _ in range(steps):
             obs, _, terminated, truncated, _ = env.step(controller(obs))
@@ -94,7 +96,7 @@ def busy_policy_calls(calls=500, busy=2) -> dict:
     processes hold the cores (PolicyController runs the call on one torch thread)."""
     import agent
     policy = agent.load_policy()
-    obs = np.zeros(rock.OBS_SIZE, np.float32)
+    obs = np.zeros(robot.OBS_SIZE, np.float32)
     result = {}
     for label, load in (("idle", 0), (f"{busy} busy processes", busy)):
         stop = multiprocessing.get_context("spawn").Event()

@@ -16,9 +16,12 @@ import math
 import multiprocessing
 import os
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 
+import examples
+import robot
 import rock
 from examples import rectangle
 
@@ -29,10 +32,10 @@ iteration on a resume), so no robot of any run here starts from a seed this high
 
 def evaluate_tracking(controller, episodes: int = 10, seed: int = HELD_OUT_SEED,
                       terrain: str = "rough", randomize: bool = True, settle_s: float = 1.0,
-                      episode_s: float = 10.0, params: rock.RockParams | None = None,
-                      stick: float = rock.STICK_FULL) -> dict:
+                      episode_s: float = 10.0, params: robot.RockParams | None = None,
+                      stick: float = robot.STICK_FULL) -> dict:
     """The held-out score: episodes of random commands (resampled every 3-5 s) at the stick's
-    deflection stick (from rock.STICK_PRECISE to 1), no forced coasting.
+    deflection stick (from robot.STICK_PRECISE to 1), no forced coasting.
 
     After settle_s following each new command: mean velocity along the command (m/s), mean absolute
     heading error of the velocity (deg, over samples faster than 2 cm/s), and the fraction of
@@ -91,7 +94,7 @@ def evaluate_tracking(controller, episodes: int = 10, seed: int = HELD_OUT_SEED,
 
 
 def rectangle_summary(controller, seeds, terrain="flat", operator="tape",
-                      stick=rock.STICK_FULL) -> dict:
+                      stick=robot.STICK_FULL) -> dict:
     """Laps on the given seeds: completed, mean time of the completed ones, mean cross-track RMS
     (the whole lap and the straights alone), and the runs."""
     runs = [rectangle.run(controller, terrain=terrain, seed=s, plot=False, operator=operator,
@@ -109,7 +112,7 @@ def rectangle_summary(controller, seeds, terrain="flat", operator="tape",
 
 
 def evaluate(name, make_controller, episodes, seeds, first_seed=HELD_OUT_SEED,
-             stick=rock.STICK_FULL) -> tuple:
+             stick=robot.STICK_FULL) -> tuple:
     """One controller's tracking score and rectangle laps with both operators at the stick's
     deflection stick; make_controller() builds it (in a worker process)."""
     controller = make_controller()
@@ -141,7 +144,7 @@ def shipped_controllers(checkpoint=None) -> dict:
     """The controller and a policy (checkpoint, or the shipped one with its int8 model when the
     deploy extra is installed)."""
     import agent
-    chosen = {"projection": rock.ProjectionController,
+    chosen = {"projection": robot.ProjectionController,
               "policy": functools.partial(agent.load_policy, checkpoint or agent.SHIPPED_POLICY)}
     if checkpoint is None:
         try:
@@ -154,14 +157,12 @@ def shipped_controllers(checkpoint=None) -> dict:
 
 
 def run(controllers=None, episodes=20, seeds=range(5), jobs=1,
-        first_seed=HELD_OUT_SEED, stick=rock.STICK_FULL) -> dict:
+        first_seed=HELD_OUT_SEED, stick=robot.STICK_FULL) -> dict:
     """controllers: name -> a function that builds the controller (picklable, for jobs > 1
     processes).
     Tracking episodes use seeds first_seed .. first_seed + episodes - 1; the rectangle, seeds;
     both at the stick's deflection stick."""
-    if not rock.STICK_PRECISE <= stick <= rock.STICK_FULL:
-        raise ValueError(f"stick={stick!r} must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}] "
-                         "(below STICK_PRECISE the command is the precise stick's)")
+    examples.check_stick(stick)
     controllers = controllers or shipped_controllers()
     seeds = list(seeds)
     tasks = [(name, make, episodes, seeds, first_seed, stick)
@@ -223,16 +224,14 @@ if __name__ == "__main__":
         "--rectangle-seeds", type=int, default=5, help="rectangle runs per controller, seeds 0..N-1"
     )
     parser.add_argument("--seed", type=int, default=0, help="first rectangle seed (default 0)")
-    parser.add_argument("--stick", type=float, default=rock.STICK_FULL,
-                        help=f"the stick's deflection, {rock.STICK_PRECISE} (the precise gait) to "
-                        f"{rock.STICK_FULL} (default, the fast one)")
+    parser.add_argument("--stick", type=examples.stick_arg, default=robot.STICK_FULL,
+                        help=f"the stick's deflection, {robot.STICK_PRECISE} (the precise gait) to "
+                        f"{robot.STICK_FULL} (default, the fast one)")
     args = parser.parse_args()
     if args.rectangle_seeds < 1:
         parser.error(f"--rectangle-seeds {args.rectangle_seeds}: must be at least 1")
     if args.episodes < 1:
         parser.error(f"--episodes {args.episodes}: must be at least 1")
-    if not rock.STICK_PRECISE <= args.stick <= rock.STICK_FULL:
-        parser.error(f"--stick {args.stick}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
     if args.checkpoint and not os.path.exists(args.checkpoint):
         parser.error(f"checkpoint {args.checkpoint} does not exist")
     chosen = shipped_controllers(args.checkpoint)

@@ -7,13 +7,14 @@ pages quote (a worked projection angle, a worked GAE, the int8 input grid, layer
 Figures: projection_geometry.png and projection_singularity.png (robot.projection_angle, paper
 eq. 1-2), body_frame.png (shell.make_shell, robot.OBS_SPEC), ppo_clip_gae.png (the formulas of
 train.ppo_loss's clipped surrogate, GAE's weights and train.update's KL rule), teacher_ramp.png
-(recipe.projection_actions), int8_input.png and equalisation.png (deploy.quantize,
+(recipe.teacher_actions), int8_input.png and equalisation.png (deploy.quantize,
 deploy.equalize on the shipped policy).
 """
 import math
 import os
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 
 import examples
@@ -139,7 +140,7 @@ def equalisation(episodes=4, seed=20_000, alpha=0.5) -> dict:
 
 
 def teacher_curves(ramps_rad=(0.0, 0.25, 0.5)) -> dict:
-    """recipe.projection_actions over the angle error e = theta - q, for a few teacher ramps."""
+    """recipe.teacher_actions over the angle error e = theta - q, for a few teacher ramps."""
     import recipe
     errors = np.linspace(-math.pi, math.pi, 2001)[1:-1]
     obs = np.zeros((len(errors), robot.OBS_SIZE), np.float32)
@@ -148,7 +149,7 @@ def teacher_curves(ramps_rad=(0.0, 0.25, 0.5)) -> dict:
     obs[:, col["sin_projection_angle"]], obs[:, col["cos_projection_angle"]] = (
         np.sin(errors), np.cos(errors))                                          # theta = e
     return {"error_rad": errors,
-            "actions": {ramp: recipe.projection_actions(obs, ramp)[:, 0] for ramp in ramps_rad}}
+            "actions": {ramp: recipe.teacher_actions(obs, ramp)[:, 0] for ramp in ramps_rad}}
 
 
 def _arrow3(ax, start, vector, color, label, offset=1.12, **kw):
@@ -423,7 +424,7 @@ def plot_teacher(curves: dict):
     ax.set_xlabel(r"angle error e = wrap($\theta$ - q) (deg)")
     ax.set_ylabel("teacher action (target velocity / 21 rad/s)")
     ax.set_xticks(range(-180, 181, 45))
-    ax.set_title("recipe.projection_actions: the projection controller as a teacher "
+    ax.set_title("recipe.teacher_actions: the projection controller as a teacher "
                  f"(kp = {robot.ProjectionController().kp:g} (rad/s)/rad)", fontsize=10)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)

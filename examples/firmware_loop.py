@@ -14,19 +14,21 @@ the budget's 6.5 ms of inference (robot.FIRMWARE_BUDGET_US) puts the voltage abo
 import contextlib
 import io
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 
 import examples
+import robot
 import rock
-import sitl
+from firmware import sitl
 from examples import rectangle
 
 MODES = {"projection": (sitl.PROJECTION, "projection"), "policy": (sitl.POLICY, "int8")}
 """Station mode and the Python controller whose lap stands beside the firmware's."""
 
 
-def tape_operator(mode, stick=rock.STICK_PRECISE):
+def tape_operator(mode, stick=robot.STICK_PRECISE):
     """The person at the station (rectangle.py's tape operator): the stick at deflection stick
     towards the tape point LOOKAHEAD_M beyond the robot's progress, which never decreases."""
     state = {"progress": 0.0, "completed": False}
@@ -36,20 +38,18 @@ def tape_operator(mode, stick=rock.STICK_PRECISE):
         state["completed"] = bool(state["progress"] >= rectangle.PERIMETER_M -
                                   rectangle.SWITCH_RADIUS_M)
         aim = rectangle.tape_point(state["progress"] + rectangle.LOOKAHEAD_M)
-        return mode, rock.stick(aim - position, stick)
+        return mode, robot.stick(aim - position, stick)
     return operator, state
 
 
 def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None,
-        stick=rock.STICK_PRECISE) -> dict:
+        stick=robot.STICK_PRECISE) -> dict:
     """One lap with the compiled firmware, the operator's stick at deflection stick. Returns
     rectangle.lap_figures of its path (sampled every control step from the release), the
     telemetry's longest step times, and the serial text."""
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} must be one of {sorted(MODES)}")
-    if not rock.STICK_PRECISE <= stick <= rock.STICK_FULL:
-        raise ValueError(f"stick={stick!r} must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}] "
-                         "(below it the command is the precise stick's)")
+    examples.check_stick(stick)
     s = sitl.Sitl()
     env = rock.RockEnv(coast_steps=0, command_period_s=None, max_lean_deg=0.0,
                        episode_s=time_limit_s)
@@ -94,7 +94,7 @@ FIRMWARE_SHOWN = ("median_sense_us", "median_loop_us", "median_inference_us", "l
 
 
 def compare(modes=("projection", "policy"), seeds=(0, 1, 2), time_limit_s=120.0,
-            stick=rock.STICK_PRECISE) -> list:
+            stick=robot.STICK_PRECISE) -> list:
     """Each mode's lap with the firmware and in Python, per seed, printed one line each, then
     how many laps each completed and their times."""
     rows = []
@@ -124,10 +124,8 @@ if __name__ == "__main__":
     parser.add_argument("--modes", nargs="+", default=["projection", "policy"],
                         choices=sorted(MODES))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--stick", type=float, default=rock.STICK_PRECISE,
-                        help=f"the stick's deflection: {rock.STICK_PRECISE} (default: the tape "
-                             f"on flat ground) the precise gait, {rock.STICK_FULL} the fast one")
+    parser.add_argument("--stick", type=examples.stick_arg, default=robot.STICK_PRECISE,
+                        help=f"the stick's deflection: {robot.STICK_PRECISE} (default: the tape "
+                             f"on flat ground) the precise gait, {robot.STICK_FULL} the fast one")
     args = parser.parse_args()
-    if not rock.STICK_PRECISE <= args.stick <= rock.STICK_FULL:
-        parser.error(f"--stick {args.stick}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
     compare(args.modes, args.seeds, stick=args.stick)

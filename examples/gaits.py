@@ -15,15 +15,17 @@ operator chooses where on the speed-precision line to be.
 import functools
 import multiprocessing
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 
 import agent
 import examples
+import robot
 import rock
 from examples import compare
 
-DEFAULT_STICKS = (rock.STICK_PRECISE, 0.625, 0.75, 0.875, rock.STICK_FULL)
+DEFAULT_STICKS = (robot.STICK_PRECISE, 0.625, 0.75, 0.875, robot.STICK_FULL)
 
 
 def score(name, make_controller, stick, episodes, laps, first_seed) -> dict:
@@ -44,14 +46,13 @@ def run(checkpoint, plain=None, sticks=DEFAULT_STICKS, episodes=100, laps=5,
     """Scores the policy at each deflection, the controller and (plain: a checkpoint) plain PPO;
     returns the points, the table and (plot) the figure and its file."""
     for s in sticks:
-        if not rock.STICK_PRECISE <= s <= rock.STICK_FULL:
-            raise ValueError(f"stick {s} must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
+        examples.check_stick(s)
     policy = functools.partial(agent.load_policy, checkpoint)
     tasks = [("policy", policy, s, episodes, laps, first_seed) for s in sticks]
-    tasks.append(("projection", rock.ProjectionController, rock.STICK_FULL, episodes, laps,
+    tasks.append(("projection", robot.ProjectionController, robot.STICK_FULL, episodes, laps,
                   first_seed))
     if plain:
-        tasks.append(("plain PPO", functools.partial(agent.load_policy, plain), rock.STICK_FULL,
+        tasks.append(("plain PPO", functools.partial(agent.load_policy, plain), robot.STICK_FULL,
                       episodes, laps, first_seed))
     with multiprocessing.get_context("spawn").Pool(jobs) as pool:
         points = pool.starmap(score, tasks)

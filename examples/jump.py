@@ -7,14 +7,16 @@ up, its centripetal pull lifts the shell off the ground. Same motor model as rol
 
 import math
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 import pybullet as p
 
 import examples
+import robot
 import rock
 
-MANEUVER = rock.JumpManeuver()
+MANEUVER = robot.JumpManeuver()
 
 
 def contacts(env: rock.RockEnv) -> int:
@@ -25,7 +27,7 @@ def contacts(env: rock.RockEnv) -> int:
 def clearance_m(env: rock.RockEnv) -> float:
     """Height of the shell's lowest point above flat ground (the collision hull's lowest vertex)."""
     position, quat = p.getBasePositionAndOrientation(env.robot, physicsClientId=env.client)
-    rotation = rock.rotation_matrix(quat)
+    rotation = robot.rotation_matrix(quat)
     offset = rotation @ env.com_shift_m                   # the base pose is the centre of mass's
     lowest = (env.collision_mesh.vertices @ rotation.T)[:, 2].min()
     return position[2] - offset[2] + lowest - env.ground_offset_m
@@ -63,7 +65,7 @@ def run(
         run_length = run_length + 1 if flying else 0
         longest = max(longest, run_length)
     apex = float(clearance[airborne].max()) if airborne.any() else 0.0
-    params = rock.RockParams()
+    params = robot.RockParams()
     total_kg = params.shell_wall_mass_kg + params.core_mass_kg + params.pendulum_mass_kg
     # Lift-off needs the pendulum's centripetal pull m r w^2 to exceed the robot's weight.
     lift_off = math.sqrt(total_kg * 9.81 / (params.pendulum_mass_kg * params.pendulum_offset_m))

@@ -3,9 +3,9 @@ kernels, in fresh processes.
 
     python examples/kernels.py          # the weights' digest, first losses and timings of each
 
-"pinned" is what every module runs by default (configs.AVX2_KERNELS on an x86_64 CPU with AVX2),
+"pinned" is what cpu.pin() sets (cpu.AVX2_KERNELS on an x86_64 CPU with AVX2),
 "native" lets each library pick its kernels for this CPU (ROCK_KERNELS=native), "second" runs the
-kernels of a CPU without AVX2 (configs.SECOND_KERNELS, as .ci/run's second pass). Equal digests:
+kernels of a CPU without AVX2 (cpu.SECOND_KERNELS, as .ci/run's second pass). Equal digests:
 the same weights to the bit. The timings are of one PPO minibatch update (512 samples, both threads)
 and of one rollout step's policy call (32 robots, one thread); run it on an otherwise idle machine.
 """
@@ -15,12 +15,13 @@ import subprocess
 import sys
 import tempfile
 
-import configs
+import cpu
 import examples
 
 _CHILD = r'''
 import json, sys, tempfile, time
-import configs, torch
+import cpu; cpu.pin()
+import torch
 import agent, train
 with tempfile.TemporaryDirectory() as run_dir:
     config = train.TrainConfig(total_steps=4 * 16 * 4, num_envs=4, steps_per_env=16,
@@ -40,21 +41,21 @@ def update():
     optimizer.zero_grad()
     (mean.square().mean() + value.square().mean()).backward()
     optimizer.step()
-configs.set_threads("update")
+cpu.set_threads("update")
 update_ms = timed(update, 40)
-configs.set_threads("rollout")
+cpu.set_threads("rollout")
 with torch.no_grad():
     step_ms = timed(lambda: model(obs[:32]), 300)
-print(json.dumps({"kernels": configs.kernels(), "digest": digest[:16],
+print(json.dumps({"kernels": cpu.kernels(), "digest": digest[:16],
                   "first_losses": result["first_losses"], "update_ms": update_ms,
                   "step_ms": step_ms}))
 '''
-SETS = {"pinned": {}, "native": {"ROCK_KERNELS": "native"}, "second": configs.SECOND_KERNELS}
+SETS = {"pinned": {}, "native": {"ROCK_KERNELS": "native"}, "second": cpu.SECOND_KERNELS}
 
 
 def measure(name) -> dict:
     """The tiny run and timings in a fresh process under the kernels of SETS[name]."""
-    env = {k: v for k, v in os.environ.items() if k not in configs.AVX2_KERNELS}
+    env = {k: v for k, v in os.environ.items() if k not in cpu.AVX2_KERNELS}
     with tempfile.TemporaryDirectory() as cwd:
         done = subprocess.run([sys.executable, "-c", _CHILD], env={**env, **SETS[name]},
                               cwd=cwd, capture_output=True, text=True, timeout=600,

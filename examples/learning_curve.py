@@ -14,7 +14,8 @@ import csv
 import math
 import os
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 
 import examples

@@ -4,10 +4,12 @@
 """
 import math
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 
 import examples
+import robot
 import rock
 
 MISS_DEG = 45.0
@@ -26,7 +28,7 @@ def run(plot=True, seconds=4.0, directions=8, terrain="flat", seed=0, out_dir=No
             obs, info = env.reset(
                 seed=seed + k, options={"command": command, "yaw": 0.0, "motor_angle": 0.0}
             )
-            controller = rock.ProjectionController()
+            controller = robot.ProjectionController()
             path = [info["position"][:2]]
             for _ in range(int(seconds / env.params.control_period_s)):
                 obs, _, terminated, _, info = env.step(controller(obs))

@@ -13,10 +13,12 @@ The lap is complete when the robot is back at the start corner, having gone roun
 deflection (--stick) is the operator's: by default the precise gait on flat ground, where the tape
 is, and full stick on rough ground.
 """
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 
 import examples
+import robot
 import rock
 
 # 3 m x 2 m, centred on the terrain, driven counter-clockwise from the first corner
@@ -86,7 +88,7 @@ def make_controller(controller):
     if callable(controller):
         return controller
     if controller == "projection":
-        return rock.ProjectionController()
+        return robot.ProjectionController()
     if controller == "policy":
         import agent
         return agent.load_policy(agent.SHIPPED_POLICY)
@@ -100,22 +102,19 @@ def make_controller(controller):
 def operator_stick(terrain) -> float:
     """The deflection an operator who sees the ground chooses: the precise gait on the flat ground
     the tape lies on, the fast one on rough ground (docs/concepts/the_stick.md)."""
-    return rock.STICK_PRECISE if terrain == "flat" else rock.STICK_FULL
+    return robot.STICK_PRECISE if terrain == "flat" else robot.STICK_FULL
 
 
 def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s=300.0,
         out_dir=None, randomize=False, operator="tape", lookahead_m=LOOKAHEAD_M,
         stick=None) -> dict:
-    """One lap, the operator's stick at deflection stick (rock.STICK_PRECISE: the precise gait;
+    """One lap, the operator's stick at deflection stick (robot.STICK_PRECISE: the precise gait;
     None: the operator's choice for the ground, operator_stick). Returns its figures, the path
     (N, 2), the cross-track error along it and (plot) the figure and its file."""
     if operator not in ("tape", "corners"):
         raise ValueError(f"operator={operator!r} must be 'tape' or 'corners'")
     stick = operator_stick(terrain) if stick is None else stick
-    if not rock.STICK_PRECISE <= stick <= rock.STICK_FULL:
-        raise ValueError(f"stick={stick!r} must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}] "
-                         "(below it the command is the precise stick's; in the dead zone the "
-                         "robot holds still)")
+    examples.check_stick(stick)
     name = controller if isinstance(controller, str) else type(controller).__name__
     controller = make_controller(controller)
     env = rock.RockEnv(terrain=terrain, randomize=randomize, coast_steps=0, command_period_s=None,
@@ -139,7 +138,7 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
                 aim = CORNERS[target % 4]
             if completed:
                 break
-            env.set_command(rock.stick(aim - position, stick))
+            env.set_command(robot.stick(aim - position, stick))
             obs, _, terminated, truncated, info = env.step(controller(obs))
             path.append(info["position"][:2])
             if terminated:
@@ -185,13 +184,11 @@ if __name__ == "__main__":
     parser.add_argument("--operator", default="tape", choices=["tape", "corners"])
     parser.add_argument("--lookahead", type=float, default=LOOKAHEAD_M,
                         help=f"the tape operator's lookahead, m (default {LOOKAHEAD_M})")
-    parser.add_argument("--stick", type=float, default=None,
-                        help=f"the stick's deflection: {rock.STICK_PRECISE} the precise gait, "
-                        f"{rock.STICK_FULL} the fast one (default: precise on flat ground, full "
+    parser.add_argument("--stick", type=examples.stick_arg, default=None,
+                        help=f"the stick's deflection: {robot.STICK_PRECISE} the precise gait, "
+                        f"{robot.STICK_FULL} the fast one (default: precise on flat ground, full "
                         "on rough)")
     args = parser.parse_args()
-    if args.stick is not None and not rock.STICK_PRECISE <= args.stick <= rock.STICK_FULL:
-        parser.error(f"--stick {args.stick}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
     examples.script_backend()
     run(args.controller, args.terrain, seed=args.seed, operator=args.operator,
         lookahead_m=args.lookahead, stick=args.stick,

@@ -16,7 +16,10 @@ import functools
 import os
 
 import agent
-import configs
+import examples
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
+import robot
 import rock
 import train
 from examples import compare
@@ -43,7 +46,7 @@ def study_table(rows) -> str:
 
 def run(train_args=(), seeds=range(5), use_recipe=False, episodes=400,
         first_seed=compare.HELD_OUT_SEED, rectangle_seeds=range(5), out_dir="runs/seed_study",
-        jobs=2, sticks=(rock.STICK_FULL,)) -> dict:
+        jobs=2, sticks=(robot.STICK_FULL,)) -> dict:
     """Trains each seed and scores it at each stick deflection; returns the rows and the table
     (also written to table.md)."""
     import recipe
@@ -61,7 +64,7 @@ def run(train_args=(), seeds=range(5), use_recipe=False, episodes=400,
             else:
                 train.train(train.TrainConfig(**_config_args(args)))
         state = agent.load_checkpoint(checkpoint)
-        controllers = {"projection": rock.ProjectionController,
+        controllers = {"projection": robot.ProjectionController,
                        "policy": functools.partial(agent.load_policy, checkpoint)}
         for stick in sticks:
             results = compare.run(controllers, episodes=episodes, seeds=rectangle_seeds,
@@ -86,7 +89,7 @@ def _config_args(flags) -> dict:
     """train.py's flags (a list) as TrainConfig keyword arguments, as its command line parses
     them."""
     parser = argparse.ArgumentParser()
-    configs.add_config_flags(parser, train.TrainConfig)
+    train.add_config_flags(parser, train.TrainConfig)
     known, _ = parser.parse_known_args(list(flags))
     return vars(known)
 
@@ -101,9 +104,9 @@ if __name__ == "__main__":
     parser.add_argument("--first-seed", type=int, default=compare.HELD_OUT_SEED,
                         help=f"first held-out episode (default {compare.HELD_OUT_SEED})")
     parser.add_argument("--out-dir", default="runs/seed_study")
-    parser.add_argument("--sticks", default=str(rock.STICK_FULL),
+    parser.add_argument("--sticks", default=str(robot.STICK_FULL),
                         help="comma-separated stick deflections to score each seed at, from "
-                        f"{rock.STICK_PRECISE} to {rock.STICK_FULL} (default {rock.STICK_FULL})")
+                        f"{robot.STICK_PRECISE} to {robot.STICK_FULL} (default {robot.STICK_FULL})")
     parser.add_argument("train_args", nargs=argparse.REMAINDER, help="-- then the training flags")
     args = parser.parse_args()
     try:
@@ -111,8 +114,10 @@ if __name__ == "__main__":
     except ValueError:
         parser.error(f"--sticks {args.sticks!r}: comma-separated numbers")
     for s in sticks:
-        if not rock.STICK_PRECISE <= s <= rock.STICK_FULL:
-            parser.error(f"--sticks {s}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
+        try:
+            examples.check_stick(s, "--sticks")
+        except ValueError as error:
+            parser.error(str(error))
     flags = args.train_args[1:] if args.train_args[:1] == ["--"] else args.train_args
     os.makedirs(args.out_dir, exist_ok=True)
     run(flags, range(args.seed, args.seed + args.seeds), args.recipe, args.episodes,

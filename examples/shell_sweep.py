@@ -12,10 +12,12 @@ ground (compare.evaluate_tracking, 4 episodes).
 import math
 from dataclasses import replace
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 
 import examples
+import robot
 import rock
 import shell
 from examples import compare
@@ -26,11 +28,11 @@ SHELLS = [("sphere", replace(shell.ShellParams(), half_length_m=0.0675, bulge=0.
 ]
 
 
-def turn_time_s(params: rock.RockParams, seed: int, limit_s=10.0) -> tuple:
+def turn_time_s(params: robot.RockParams, seed: int, limit_s=10.0) -> tuple:
     env = rock.RockEnv(params=params, coast_steps=0, command_period_s=None, max_lean_deg=0.0)
     try:
         obs, info = env.reset(seed=seed, options={"yaw": 0.0, "command": (1.0, 0.0)})
-        controller = rock.ProjectionController()
+        controller = robot.ProjectionController()
         for _ in range(int(2.0 / env.params.control_period_s)):
             obs, _, _, _, info = env.step(controller(obs))
         speed = float(np.linalg.norm(info["velocity"][:2]))
@@ -54,11 +56,11 @@ def run(plot=True, seeds=range(5), episodes=4, out_dir=None) -> list:
     """One row per shell; with plot, a last row {"plot": path, "figure": fig}."""
     rows = []
     for name, shape in SHELLS:
-        params = rock.RockParams(shape=shape)
+        params = robot.RockParams(shape=shape)
         turns = [turn_time_s(params, seed) for seed in seeds]
         times = np.array([t for t, _ in turns])
         score = compare.evaluate_tracking(
-            rock.ProjectionController(),
+            robot.ProjectionController(),
             episodes=episodes,
             seed=0,
             terrain="flat",

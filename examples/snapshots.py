@@ -8,11 +8,13 @@ motion.
 """
 import os
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 import pybullet as p
 
 import examples
+import robot
 import rock
 from examples import jump
 
@@ -54,7 +56,7 @@ def _controller():
         import agent
         return agent.load_policy(agent.SHIPPED_POLICY)
     except FileNotFoundError:
-        return rock.ProjectionController()
+        return robot.ProjectionController()
 
 
 def turning_frames(seconds=3.0, every_s=0.3, seed=0, roll_in_s=3.0):

@@ -11,28 +11,33 @@ a shell cannot roll in without turning first (docs/concepts/projection_controlle
 precise stick, which steers as the projection controller does, the shell can come to rest there
 with the pendulum on its projection angle: the angle error small, the controller asking
 for almost nothing, and nothing moving again for the rest of the lap (stalled() names the state:
-recipe.stall_gates below 0.5, a shell rolling slower than 0.5 rad/s whose projection action is
-below 0.25). Measured in docs/RESULTS.md, "The stall".
+a shell rolling slower than 0.5 rad/s whose projection action is below 0.25). Measured in
+docs/RESULTS.md, "The stall".
 
 run() follows one lap and prints the state the robot stopped in for good. With --laps, --kick A
 wraps the controller in a watchdog that asks for the action A (a swing of the pendulum) while the
 robot is in that state, and laps() scores both over seeds 0 to N-1 with both operators at the
 stick (the precise one by default, where the stall is). The watchdog is a probe, not a
-controller the project ships: it shows what a policy must learn there
-(recipe.RecipeConfig.stall_kick tries to teach it).
+controller the project ships: it shows what a policy must learn there.
 """
 import functools
 import multiprocessing
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 
+import examples
 import recipe
+import robot
 import rock
 from examples import rectangle
 
 STALL_GATE_RAD_S = 1.0
-"""recipe.stall_gates' rolling rate: its gate falls below 0.5 under half of it (0.5 rad/s)."""
+"""Twice the rolling rate below which a shell counts as at rest (0.5 rad/s)."""
+STALL_ACTION = 0.5
+"""Twice the projection action below which the controller asks for almost nothing (0.25)."""
+GYRO_W = robot.OBS_INDEX["gyro_w_rad_s"]
 STALLED_S = 5.0
 """run() reports a stall the robot stayed in for at least this long."""
 
@@ -46,10 +51,12 @@ def make_controller(controller):
 
 
 def stalled_steps(obs, gate_rad_s=STALL_GATE_RAD_S) -> np.ndarray:
-    """(B,) True where recipe.stall_gates is below 0.5 for a batch (B, 45): rolling slower than
-    gate_rad_s / 2 while the projection controller asks for less than recipe.STALL_ACTION / 2."""
+    """(B,) True where a batch (B, 45) is stalled: rolling slower than gate_rad_s / 2 while the
+    projection controller asks for less than STALL_ACTION / 2."""
     obs = np.asarray(obs, dtype=np.float32)
-    return recipe.stall_gates(obs, recipe.projection_actions(obs), gate_rad_s) < 0.5
+    rolling = np.abs(obs[:, GYRO_W] / robot.OBS_SCALES[GYRO_W]) / gate_rad_s              # (B,)
+    asked = np.abs(recipe.teacher_actions(obs).reshape(-1)) / STALL_ACTION                 # (B,)
+    return np.clip(np.maximum(rolling, asked), 0.0, 1.0).astype(np.float32) < 0.5
 
 
 def stalled(obs, gate_rad_s=STALL_GATE_RAD_S) -> bool:
@@ -98,20 +105,20 @@ def stall_state(obs) -> dict:
     """What the observation says of a stalled robot: its rolling rate, the angle error, the lean
     of the motor axis w from horizontal, and the angle between the command and the line of w on
     the ground (0: along the axis, 90: the rolling direction)."""
-    col = rock.OBS_INDEX
+    col = robot.OBS_INDEX
     w, x, y, z = (obs[col[k]] for k in ("quat_w", "quat_x", "quat_y", "quat_z"))
-    motor_axis = rock.rotation_matrix([x, y, z, w])[:, 2]                # w in the world (3,)
+    motor_axis = robot.rotation_matrix([x, y, z, w])[:, 2]                # w in the world (3,)
     command = obs[[col["command_x"], col["command_y"]]]
     ground = max(float(np.linalg.norm(motor_axis[:2])), 1e-9)             # 0: the axis vertical
     cosine = abs(motor_axis[:2] @ command) / (ground * float(np.linalg.norm(command)))
     return {"rolling_rad_s": round(float(obs[col["gyro_w_rad_s"]]
-                                         / rock.OBS_SCALES[col["gyro_w_rad_s"]]), 3),
-            "angle_error_deg": round(float(np.degrees(rock.projection_error(obs)[0])), 1),
+                                         / robot.OBS_SCALES[col["gyro_w_rad_s"]]), 3),
+            "angle_error_deg": round(float(np.degrees(robot.projection_error(obs)[0])), 1),
             "motor_axis_lean_deg": round(float(np.degrees(np.arcsin(motor_axis[2]))), 1),
             "command_to_axis_deg": round(float(np.degrees(np.arccos(min(cosine, 1.0)))), 1)}
 
 
-def run(controller="projection", seed=1, operator="corners", stick=rock.STICK_PRECISE) -> dict:
+def run(controller="projection", seed=1, operator="corners", stick=robot.STICK_PRECISE) -> dict:
     """One lap; its figures and, if it ended in the stalled state (stalled) for at least
     STALLED_S, the stall: from when, where (and how far from the nearest corner), and the last
     step's state (stall_state) with the action the controller gave it."""
@@ -121,7 +128,7 @@ def run(controller="projection", seed=1, operator="corners", stick=rock.STICK_PR
     start = len(flags)
     while start > 0 and flags[start - 1]:
         start -= 1
-    dt = rock.RockParams().control_period_s
+    dt = robot.RockParams().control_period_s
     out = {"completed": lap["completed"], "time_s": lap["time_s"], "stall": None}
     if (len(flags) - start) * dt >= STALLED_S:
         obs, action = recorder.steps[-1]
@@ -140,7 +147,7 @@ def one_lap(controller, kick, stick, operator, seed) -> tuple:
     return operator, seed, lap["completed"], lap["time_s"], lap["cross_track_rms_m"]
 
 
-def laps(controller="projection", seeds=20, kick=1.0, stick=rock.STICK_PRECISE, jobs=2) -> list:
+def laps(controller="projection", seeds=20, kick=1.0, stick=robot.STICK_PRECISE, jobs=2) -> list:
     """Rows (controller, kick, operator, laps, missed seeds, mean lap time, mean cross-track RMS)
     for seeds 0 to seeds - 1, without the watchdog (kick None) and with it."""
     rows = []
@@ -160,13 +167,12 @@ def laps(controller="projection", seeds=20, kick=1.0, stick=rock.STICK_PRECISE, 
 
 
 if __name__ == "__main__":
-    import examples
     parser = examples.cli(__doc__, outputs=False)
     parser.set_defaults(seed=1)
     parser.add_argument("controller", nargs="?", default="projection",
                         help="projection (default), policy, int8 or a checkpoint (*.pt)")
     parser.add_argument("--operator", default="corners", choices=["tape", "corners"])
-    parser.add_argument("--stick", type=float, default=rock.STICK_PRECISE)
+    parser.add_argument("--stick", type=examples.stick_arg, default=robot.STICK_PRECISE)
     parser.add_argument("--laps", type=int, default=0,
                         help="score seeds 0 to N-1 with and without the kick (default: one lap "
                         "of --seed with --operator)")
@@ -181,8 +187,6 @@ if __name__ == "__main__":
         parser.error(f"--kick {args.kick}: must be an action in [-1, 1]")
     if args.laps < 0 or args.jobs < 1:
         parser.error(f"--laps {args.laps} must be >= 0 and --jobs {args.jobs} >= 1")
-    if not rock.STICK_PRECISE <= args.stick <= rock.STICK_FULL:
-        parser.error(f"--stick {args.stick}: must be in [{rock.STICK_PRECISE}, {rock.STICK_FULL}]")
     if args.laps:
         print("| controller | kick | operator | laps | missed seeds | lap time (s) | cross-track "
               "RMS (m) |\n|---|---|---|---|---|---|---|")

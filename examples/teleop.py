@@ -3,8 +3,8 @@
     python examples/teleop.py     # arrows: direction | f: full <-> precise stick | c: centre
                                   # (coast) | p: projection <-> policy | j: jump | r | q
 
-The stick starts at full deflection (rock.STICK_FULL); f toggles it between full and
-rock.STICK_PRECISE (the shipped policy, trained with both gaits, docs/concepts/the_stick.md, then
+The stick starts at full deflection (robot.STICK_FULL); f toggles it between full and
+robot.STICK_PRECISE (the shipped policy, trained with both gaits, docs/concepts/the_stick.md, then
 keeps the course closely), c centres it (action 0 until an
 arrow or f is pressed; f from centred gives full stick). The camera follows the robot; the green
 line is the command the policy sees (its length the deflection).
@@ -12,11 +12,13 @@ line is the command the policy sees (its length the deflection).
 
 import time
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import numpy as np
 import pybullet as p
 
 import examples
+import robot
 import rock
 
 ARROWS = {
@@ -34,11 +36,11 @@ def stick_from_keys(keys: dict, direction, deflection) -> tuple:
     triggered = {k for k, state in keys.items() if state & p.KEY_WAS_TRIGGERED}
     held = direction_from_keys(keys, None)
     if ord("f") in triggered:
-        deflection = rock.STICK_PRECISE if deflection == rock.STICK_FULL else rock.STICK_FULL
+        deflection = robot.STICK_PRECISE if deflection == robot.STICK_FULL else robot.STICK_FULL
     if ord("c") in triggered:
         deflection = 0.0
     elif held is not None and deflection == 0.0:
-        deflection = rock.STICK_PRECISE
+        deflection = robot.STICK_PRECISE
     return (direction if held is None else held), deflection
 
 
@@ -56,7 +58,7 @@ def direction_from_keys(keys: dict, current) -> np.ndarray:
 
 
 def load_controllers() -> dict:
-    controllers = {"projection": rock.ProjectionController()}
+    controllers = {"projection": robot.ProjectionController()}
     try:
         import agent
         controllers["policy"] = agent.load_policy(agent.SHIPPED_POLICY)
@@ -79,8 +81,8 @@ def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
     controllers = load_controllers()
     names = list(controllers)
     active = 0
-    jump = rock.JumpManeuver()
-    direction, deflection = np.array([1.0, 0.0]), rock.STICK_FULL
+    jump = robot.JumpManeuver()
+    direction, deflection = np.array([1.0, 0.0]), robot.STICK_FULL
     obs, info = env.reset(seed=seed, options={"yaw": 0.0, "command": deflection * direction})
     line, path = -1, [info["position"][:2]]
     print(__doc__)
@@ -94,7 +96,7 @@ def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
             if ord("q") in triggered:
                 break
             if ord("r") in triggered:
-                direction, deflection = np.array([1.0, 0.0]), rock.STICK_FULL
+                direction, deflection = np.array([1.0, 0.0]), robot.STICK_FULL
                 obs, info = env.reset(options={"yaw": 0.0, "command": deflection * direction})
             if ord("p") in triggered:
                 active = (active + 1) % len(names)

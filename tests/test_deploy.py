@@ -8,6 +8,7 @@ import torch
 
 import agent
 import firmware
+import robot
 import rock
 
 # Without the deploy extra the whole file skips with deploy's message: which extra to install.
@@ -43,7 +44,7 @@ def test_equalisation_leaves_the_float_function_unchanged():
     linears = [m for m in model.actor if isinstance(m, torch.nn.Linear)]
     weights = [m.weight.detach().numpy().T.astype(np.float64) for m in linears]
     biases = [m.bias.detach().numpy().astype(np.float64) for m in linears]
-    obs = np.random.default_rng(0).uniform(-1, 1, (200, rock.OBS_SIZE))
+    obs = np.random.default_rng(0).uniform(-1, 1, (200, robot.OBS_SIZE))
     new_weights, new_biases = deploy.equalize(weights, biases, obs, alpha=0.5)
 
     def forward(ws, bs):
@@ -106,7 +107,7 @@ def test_write_firmware_reads_the_models_own_parameters(tmp_path):
 def test_write_firmware_reads_a_fresh_models_own_parameters(tmp_path):
     torch.manual_seed(1)
     policy = agent.PolicyController(agent.ActorCritic())
-    calibration = np.random.default_rng(1).uniform(-1, 1, (64, rock.OBS_SIZE)).astype(np.float32)
+    calibration = np.random.default_rng(1).uniform(-1, 1, (64, robot.OBS_SIZE)).astype(np.float32)
     check_firmware_files(deploy.export_int8(policy, calibration), tmp_path, "random.tflite")
 
 
@@ -117,13 +118,13 @@ def test_input_step_error_of_the_shipped_policy_is_small_and_of_a_step_is_large(
     class Step:  # a policy with a jump at 0.5 in its first input
         def __call__(self, obs):
             return np.array([1.0 if obs[0] >= 0.5 else -1.0])
-    obs = np.zeros((3, rock.OBS_SIZE), np.float32)
+    obs = np.zeros((3, robot.OBS_SIZE), np.float32)
     obs[:, 0] = [0.499, 0.2, 0.9]  # 0.499 is stepped to 0.502: the action flips
     assert deploy.input_step_error(Step(), int8, obs) == 2.0
 
 
 def test_bad_calibration_rows_are_named():
-    obs = np.zeros((20, rock.OBS_SIZE), np.float32)
+    obs = np.zeros((20, robot.OBS_SIZE), np.float32)
     obs[7, 3] = 1e6
     with pytest.raises(ValueError, match="row 7 has values outside"):
         deploy.check_observations(obs, "calibration_obs")
@@ -134,7 +135,7 @@ def test_bad_calibration_rows_are_named():
 
 def test_int8_policy_refuses_a_nan_observation(shipped):
     _, int8, _ = shipped
-    obs = np.zeros(rock.OBS_SIZE, np.float32)
+    obs = np.zeros(robot.OBS_SIZE, np.float32)
     obs[5] = np.nan
     with pytest.raises(ValueError, match="non-finite values at \\[5\\]"):
         int8(obs)
@@ -163,7 +164,7 @@ def test_a_model_over_its_error_bounds_is_not_written(tmp_path, monkeypatch):
     torch.save(state, tmp_path / "steep.pt")
     rng = np.random.default_rng(0)
     monkeypatch.setattr(deploy, "rollout_observations", lambda policy, episodes, seed:
-                        rng.uniform(-1, 1, (300, rock.OBS_SIZE)).astype(np.float32))
+                        rng.uniform(-1, 1, (300, robot.OBS_SIZE)).astype(np.float32))
     out = tmp_path / "out"
     with pytest.raises(ValueError, match="misses its error bounds.*nothing written"):
         deploy.main(str(tmp_path / "steep.pt"), "24:6F:28:AA:BB:CC", out_dir=str(out))
@@ -176,7 +177,7 @@ def test_main_ships_the_named_variant_whatever_the_order(tmp_path, monkeypatch):
     good = {"mean_abs_error": 0.001, "max_abs_error": 0.01, "samples": 300}
     variants = {deploy.SHIPPED_VARIANT: (shipped_bytes, good), "other": (b"not a model", good)}
     monkeypatch.setattr(deploy, "rollout_observations", lambda policy, episodes, seed:
-                        np.zeros((300, rock.OBS_SIZE), np.float32))
+                        np.zeros((300, robot.OBS_SIZE), np.float32))
     monkeypatch.setattr(deploy, "compare_variants", lambda *args: variants)
     monkeypatch.setattr(deploy, "input_step_error", lambda *args: 0.0)
     result = deploy.main(os.path.join(deploy.HERE, "policies", "rock_policy.pt"),

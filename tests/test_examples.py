@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import pybullet as p
 
+import robot
 import rock
 
 
@@ -46,14 +47,14 @@ def test_smoke_shell_sweep(tmp_path, monkeypatch):
 def test_teleop_keys_to_the_stick():
     from examples import teleop
     down, hit = p.KEY_IS_DOWN, p.KEY_WAS_TRIGGERED
-    direction, deflection = teleop.stick_from_keys({ord("f"): hit}, (1, 0), rock.STICK_PRECISE)
-    assert deflection == rock.STICK_FULL and np.allclose(direction, (1, 0))   # f: full stick
-    _, deflection = teleop.stick_from_keys({ord("f"): hit}, (1, 0), rock.STICK_FULL)
-    assert deflection == rock.STICK_PRECISE                                   # f again: precise
-    _, deflection = teleop.stick_from_keys({ord("c"): hit}, (1, 0), rock.STICK_FULL)
+    direction, deflection = teleop.stick_from_keys({ord("f"): hit}, (1, 0), robot.STICK_PRECISE)
+    assert deflection == robot.STICK_FULL and np.allclose(direction, (1, 0))   # f: full stick
+    _, deflection = teleop.stick_from_keys({ord("f"): hit}, (1, 0), robot.STICK_FULL)
+    assert deflection == robot.STICK_PRECISE                                   # f again: precise
+    _, deflection = teleop.stick_from_keys({ord("c"): hit}, (1, 0), robot.STICK_FULL)
     assert deflection == 0.0                                                  # c: centred, coast
     direction, deflection = teleop.stick_from_keys({p.B3G_UP_ARROW: down}, (1, 0), 0.0)
-    assert deflection == rock.STICK_PRECISE and np.allclose(direction, (0, 1))  # an arrow: back
+    assert deflection == robot.STICK_PRECISE and np.allclose(direction, (0, 1))  # an arrow: back
 
 
 def test_teleop_keys_to_direction():
@@ -73,17 +74,17 @@ def test_smoke_compare():
     import rock
 
     results = compare.run(
-        {"projection": rock.ProjectionController}, episodes=1, seeds=[0], first_seed=200_002
+        {"projection": robot.ProjectionController}, episodes=1, seeds=[0], first_seed=200_002
     )
     assert results["projection"]["rectangle"]["tape"]["completed"] in ("0/1", "1/1")
     assert results["projection"]["rectangle"]["corners"]["completed"] in ("0/1", "1/1")
     # first_seed reaches it
-    alone = compare.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=200_002)
+    alone = compare.evaluate_tracking(robot.ProjectionController(), episodes=1, seed=200_002)
     assert (
         results["projection"]["per_episode_velocity_along_m_s"]
         == alone["per_episode_velocity_along_m_s"]
     )
-    other = compare.evaluate_tracking(rock.ProjectionController(), episodes=1, seed=50_001)
+    other = compare.evaluate_tracking(robot.ProjectionController(), episodes=1, seed=50_001)
     assert other["per_episode_velocity_along_m_s"] != alone["per_episode_velocity_along_m_s"]
 
 
@@ -117,7 +118,7 @@ def test_a_fixed_stick_meets_the_same_episodes_as_full_stick():
         assert changes >= 1                                     # 7.2 s: the command did change
     finally:
         never.close(), half.close()
-    assert compare.evaluate_tracking(rock.ProjectionController(), episodes=1, stick=0.5,
+    assert compare.evaluate_tracking(robot.ProjectionController(), episodes=1, stick=0.5,
                                      terrain="flat")["samples"] > 0
 
 
@@ -278,16 +279,16 @@ def test_compare_leaves_the_int8_model_out_without_the_deploy_extra(monkeypatch,
 
 def test_the_stall_watchdog_kicks_only_a_shell_at_rest_whose_controller_asks_for_nothing():
     from examples import stall
-    at_rest = np.zeros(rock.OBS_SIZE, np.float32)
-    at_rest[rock.OBS_INDEX["command_x"]] = 0.5
-    at_rest[rock.OBS_INDEX["cos_projection_angle"]] = 1.0        # theta = 0 = q: error 0
-    at_rest[rock.OBS_INDEX["cos_motor_angle"]] = 1.0
+    at_rest = np.zeros(robot.OBS_SIZE, np.float32)
+    at_rest[robot.OBS_INDEX["command_x"]] = 0.5
+    at_rest[robot.OBS_INDEX["cos_projection_angle"]] = 1.0        # theta = 0 = q: error 0
+    at_rest[robot.OBS_INDEX["cos_motor_angle"]] = 1.0
     rolling = at_rest.copy()
-    gyro = rock.OBS_INDEX["gyro_w_rad_s"]
-    rolling[gyro] = 3.0 * rock.OBS_SCALES[gyro]                   # 3 rad/s
+    gyro = robot.OBS_INDEX["gyro_w_rad_s"]
+    rolling[gyro] = 3.0 * robot.OBS_SCALES[gyro]                   # 3 rad/s
     asking = at_rest.copy()
-    asking[rock.OBS_INDEX["sin_projection_angle"]] = 1.0          # theta = pi / 2: asks for 1
-    asking[rock.OBS_INDEX["cos_projection_angle"]] = 0.0
+    asking[robot.OBS_INDEX["sin_projection_angle"]] = 1.0          # theta = pi / 2: asks for 1
+    asking[robot.OBS_INDEX["cos_projection_angle"]] = 0.0
     assert [stall.stalled(o) for o in (at_rest, rolling, asking)] == [True, False, False]
     watchdog = stall.Watchdog(lambda obs: np.array([0.25], np.float32), kick=-0.75)
     assert [float(watchdog(o)[0]) for o in (at_rest, rolling, asking)] == [-0.75, 0.25, 0.25]

@@ -35,7 +35,7 @@ def harness(tmp_path_factory):
 
 
 def random_states(n, seed=0, length=1.0):
-    """n random states whose command has the given length (the stick's, rock.stick_command)."""
+    """n random states whose command has the given length (the stick's, robot.stick_command)."""
     rng = np.random.default_rng(seed)
     quats = rng.normal(size=(n, 4))
     quats /= np.linalg.norm(quats, axis=1, keepdims=True)           # (w, x, y, z), either sign of w
@@ -55,16 +55,16 @@ def line(s):
 
 def python_frame(s):
     w, x, y, z = s["quat_wxyz"]
-    return rock.observation_frame(s["last_action"], s["command"], (x, y, z, w), s["gyro"],
+    return robot.observation_frame(s["last_action"], s["command"], (x, y, z, w), s["gyro"],
                                   s["motor_angle"], s["motor_velocity"])
 
 
-@pytest.mark.parametrize("length", [1.0, 0.75, rock.STICK_PRECISE])
+@pytest.mark.parametrize("length", [1.0, 0.75, robot.STICK_PRECISE])
 def test_observation_frame_equals_the_simulators(harness, length):
-    # The command is the stick's (rock.stick_command): full, between the gaits, and precise.
+    # The command is the stick's (robot.stick_command): full, between the gaits, and precise.
     states = random_states(3000, length=length)
     out = harness(["F " + line(s) for s in states])
-    worst, compared = np.zeros(len(rock.OBS_SPEC)), 0
+    worst, compared = np.zeros(len(robot.OBS_SPEC)), 0
     for s, row in zip(states, out):
         values = np.array(row.split(), dtype=float)
         w, x, y, z = s["quat_wxyz"]
@@ -75,8 +75,8 @@ def test_observation_frame_equals_the_simulators(harness, length):
     assert compared > 2950
     commands = np.array([row.split()[1:3] for row in out], dtype=float)
     assert np.allclose(np.linalg.norm(commands, axis=1), length, atol=1e-6)   # not normalised
-    wrong = {name: round(float(e), 6) for (name, _), e in zip(rock.OBS_SPEC, worst) if e > 1e-5}
-    assert not wrong, f"rock_observation_frame differs from rock.observation_frame in {wrong}"
+    wrong = {name: round(float(e), 6) for (name, _), e in zip(robot.OBS_SPEC, worst) if e > 1e-5}
+    assert not wrong, f"rock_observation_frame differs from robot.observation_frame in {wrong}"
 
 
 def test_a_wrong_sign_would_be_caught(harness):
@@ -85,7 +85,7 @@ def test_a_wrong_sign_would_be_caught(harness):
     s = random_states(1, seed=3)[0]
     values = np.array(harness(["F " + line(s)])[0].split(), dtype=float)
     expected = python_frame(s)
-    index = [name for name, _ in rock.OBS_SPEC].index("sin_projection_angle")
+    index = [name for name, _ in robot.OBS_SPEC].index("sin_projection_angle")
     assert abs(values[index] - expected[index]) <= 1e-5
     assert abs(-values[index] - expected[index]) > 1e-3
 
@@ -95,7 +95,7 @@ def test_history_is_newest_first_like_the_env(harness):
     out = np.array(harness(["T 4 " + " ".join(line(s) for s in states)])[0].split(), dtype=float)
     frames = [python_frame(s) for s in states]
     expected = np.concatenate([frames[3], frames[2], frames[1]])
-    assert out.shape == (rock.OBS_SIZE,) and np.abs(out - expected).max() <= 1e-5
+    assert out.shape == (robot.OBS_SIZE,) and np.abs(out - expected).max() <= 1e-5
 
 
 def test_quantisation_rounds_and_clamps_like_deploy(harness):
@@ -114,7 +114,7 @@ def test_quantisation_rounds_and_clamps_like_deploy(harness):
 def test_projection_controller_and_velocity_loop_match(harness):
     env = rock.RockEnv(coast_steps=0)
     obs, _ = env.reset(seed=4)
-    controller = rock.ProjectionController()
+    controller = robot.ProjectionController()
     frames, actions = [], []
     for k in range(200):
         action = controller(obs)
@@ -124,11 +124,11 @@ def test_projection_controller_and_velocity_loop_match(harness):
     env.close()
     out = harness(["R"] + ["A " + " ".join(f"{v:.9g}" for v in f) for f in frames])
     assert np.abs(np.array(out, dtype=float) - np.array(actions)).max() <= 1e-5
-    params = rock.RockParams()
+    params = robot.RockParams()
     cases = [(0.5, 3.0), (1.0, -40.0), (-0.2, 0.0), (2.0, 10.0)]
     volts = harness([f"V {a} {w}" for a, w in cases])
     for (a, w), v in zip(cases, volts):
-        target = np.clip(a, -1, 1) * rock.ACTION_SCALE_RAD_S
+        target = np.clip(a, -1, 1) * robot.ACTION_SCALE_RAD_S
         expected = np.clip(params.velocity_gain_v_per_rad_s * (target - w), -params.voltage_limit_v,
                            params.voltage_limit_v)
         assert float(v) == pytest.approx(expected, abs=1e-5)
@@ -146,7 +146,7 @@ def pack(mode, sx, sy, seq):
 
 
 def firmware_command(packet):
-    """rock.stick_command of the packet's stick, with rock_core.h's int16 rule: within one packet
+    """robot.stick_command of the packet's stick, with rock_core.h's int16 rule: within one packet
     unit of 32767 the stick is full (int16 rounding moves its length by at most 0.71 units)."""
     units = np.frombuffer(packet[4:8], "<i2").astype(float)
     length = np.linalg.norm(units)
@@ -180,9 +180,9 @@ def test_packets_valid_accepted_invalid_rejected(harness):
 def test_the_packets_stick_gives_the_command_stick_command_gives(harness):
     # Every mode, sticks from centred through the dead zone's edge, the precise clip (0.3 -> 0.5),
     # between the gaits and full, in random directions: the command and the centred flag are
-    # rock.stick_command's of the stick as the packet carries it (int16).
+    # robot.stick_command's of the stick as the packet carries it (int16).
     rng = np.random.default_rng(11)
-    lengths = [0.0, 0.05, 0.099, 0.101, 0.3, rock.STICK_PRECISE, 0.75, 0.9, rock.STICK_FULL]
+    lengths = [0.0, 0.05, 0.099, 0.101, 0.3, robot.STICK_PRECISE, 0.75, 0.9, robot.STICK_FULL]
     cases = [(mode, length, rng.uniform(-np.pi, np.pi)) for mode in range(4) for length in lengths
              for _ in range(5)]
     packets = [pack(mode, length * math.cos(a), length * math.sin(a), 1) for mode, length, a in
@@ -197,7 +197,7 @@ def test_the_packets_stick_gives_the_command_stick_command_gives(harness):
             assert np.abs(command - expected).max() < 1e-6, (length, command, expected)
     lengths_seen = {length: np.linalg.norm(c) for (_, length, _), (_, _, c, _) in
                     zip(cases, parsed(harness, packets))}
-    assert lengths_seen[0.3] == pytest.approx(rock.STICK_PRECISE, abs=1e-6)        # the clip
+    assert lengths_seen[0.3] == pytest.approx(robot.STICK_PRECISE, abs=1e-6)        # the clip
     assert lengths_seen[0.75] == pytest.approx(0.75, abs=1e-4)                     # kept
 
 
@@ -213,7 +213,7 @@ def test_a_stick_longer_than_full_is_rejected_but_int16_rounding_of_full_is_not(
     out = parsed(harness, full + too_long + [pack_units(2, 32765, 0, 1)])
     assert all(ok for ok, *_ in out[:len(full)])
     lengths = np.array([np.linalg.norm(c) for _, _, c, _ in out[:len(full)]])
-    assert np.abs(lengths - rock.STICK_FULL).max() < 1e-6
+    assert np.abs(lengths - robot.STICK_FULL).max() < 1e-6
     assert not any(ok for ok, *_ in out[len(full):-1])                   # every mode alike
     assert out[-1][0] and out[-1][2][0] == pytest.approx(32765 / 32767, abs=1e-7)  # not full
 
@@ -227,7 +227,7 @@ def test_a_centred_stick_keeps_the_command_the_observation_holds(harness):
     assert np.allclose(np.array(rows[0][1:3], dtype=float), (0.6, -0.8), atol=1e-4)
     assert rows[1] == rows[2] == rows[0][:3] + ["1"]                    # centred: held, flagged
     assert rows[3][0] == "1" and rows[3][3] == "0"
-    assert np.allclose(np.array(rows[3][1:3], dtype=float), (0.0, rock.STICK_PRECISE), atol=1e-6)
+    assert np.allclose(np.array(rows[3][1:3], dtype=float), (0.0, robot.STICK_PRECISE), atol=1e-6)
     assert rows[4] == ["0"] + rows[3][1:]                               # rejected: unchanged
 
 
@@ -237,8 +237,8 @@ def test_the_station_sends_the_stick_clipped_to_full_and_centred_in_the_dead_zon
     out = np.array([row.split() for row in harness([f"S {x} {y}" for x, y in axes])], dtype=float)
     for (x, y), stick in zip(axes, out):
         length = math.hypot(x, y)
-        expected = ((0.0, 0.0) if length < rock.STICK_DEAD_ZONE else
-                    np.array([x, y]) * min(1.0, rock.STICK_FULL / length))
+        expected = ((0.0, 0.0) if length < robot.STICK_DEAD_ZONE else
+                    np.array([x, y]) * min(1.0, robot.STICK_FULL / length))
         assert np.abs(stick - expected).max() < 1e-6, (x, y, stick)
     sent = [pack(1, *stick, 1) for stick in out]                        # and the robot takes it
     assert all(ok for ok, *_ in parsed(harness, sent))
@@ -274,14 +274,14 @@ def test_committed_config_holds_the_shipped_models_parameters():
     assert int(config["ROCK_OUTPUT_ZERO_POINT"]) == model.output_zero_point
     scales = re.search(r"ROCK_OBS_SCALE\[ROCK_OBS_FRAME\] = \{(.*)\};", text).group(1)
     observed = [float(s.rstrip("f")) for s in scales.split(", ")]
-    assert observed == [scale for _, scale in rock.OBS_SPEC]
+    assert observed == [scale for _, scale in robot.OBS_SPEC]
     cc = open(os.path.join(ROOT, "firmware", "rock", "model_data.cc")).read()
     assert f"g_rock_model_len = {len(model.model_bytes)};" in cc
     assert cc.count("0x") == len(model.model_bytes)
 
 
 def test_jump_state_machine_follows_the_maneuver(harness):
-    jump = rock.JumpManeuver()
+    jump = robot.JumpManeuver()
     spin_ms = int(round(jump.spin_s * 1000))
     lines = ["J 1 0.0 0.0 0",  # held, pendulum far from the start angle: aim
              f"J 1 {jump.start_angle_rad} 0.5 10",  # aimed and still: spin at full voltage

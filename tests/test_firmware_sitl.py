@@ -61,13 +61,13 @@ def test_sitl_and_the_simulators_firmware_loop_apply_the_voltage_alike():
     # start, applied action_delay_s later) against the sketch: same pose, same projection
     # controller, IMU reports unquantised and on the steps' grid. The delay comes from the one
     # budget: projection mode's 3.53 ms lands on the same 3 ms physics step as its default.
-    assert round(robot.firmware_delay_s() / 0.003) == round(rock.RockParams().action_delay_s /
+    assert round(robot.firmware_delay_s() / 0.003) == round(robot.RockParams().action_delay_s /
                                                              0.003) == 1
     s, log, _, _ = drive(0.75, setup=lambda s: s.set("imu_quantize", 0))
     env = rock.RockEnv(coast_steps=0, max_lean_deg=30.0,
-                       params=rock.RockParams(firmware_loop=True))
+                       params=robot.RockParams(firmware_loop=True))
     obs, _ = reset(env)
-    controller, positions = rock.ProjectionController(), []
+    controller, positions = robot.ProjectionController(), []
     for _ in range(50):
         obs, *_, info = env.step(controller(obs))
         positions.append(info["position"])
@@ -120,7 +120,7 @@ def test_a_centred_stick_holds_target_velocity_zero_within_one_step(mode):
     # that starts after the packet arrives holds action 0 as RockEnv does: the velocity loop with
     # target 0, V = clip(-kv w) from the step's own motor velocity (not coast, which would let the
     # pendulum swing), in telemetry action 0 and the centred flag.
-    release_s, params = 1.0, rock.RockParams()
+    release_s, params = 1.0, robot.RockParams()
     s, log, driving, station = drive(1.5, operator=lambda p, t: (
         mode, (0.0, 0.0) if t >= release_s else (1.0, 0.0)))
     start, t, volts = log["start_us"], log["check_t_s"], log["volts"]
@@ -149,20 +149,20 @@ def test_a_centred_stick_holds_target_velocity_zero_within_one_step(mode):
         model = deploy.Int8Policy(deploy.SHIPPED_MODEL)
         full_x = deploy.quantize(np.array([1.0, 0.0]), model.input_scale, model.input_zero_point)
         late = [q for at, q, _ in s.inferences if (at - start) * 1e-6 > arrived_s + PERIOD_S]
-        columns = [rock.OBS_INDEX["command_x"], rock.OBS_INDEX["command_y"]]
+        columns = [robot.OBS_INDEX["command_x"], robot.OBS_INDEX["command_y"]]
         assert late and all(np.array_equal(q[columns], full_x) for q in late)
 
 
 def name_of(i):
     """The observation input i: its field and frame (0 the newest)."""
-    return f"{rock.OBS_SPEC[i % len(rock.OBS_SPEC)][0]}, frame {i // len(rock.OBS_SPEC)}"
+    return f"{robot.OBS_SPEC[i % len(robot.OBS_SPEC)][0]}, frame {i // len(robot.OBS_SPEC)}"
 
 
 @pytest.mark.parametrize("deflection", [0.75, 0.3])
 def test_a_non_unit_stick_reaches_the_policy_as_rock_stick_command_gives_it(deflection):
     # The stick at 0.75 (between the gaits: the command keeps its length) and 0.3 (below the
     # precise gait: the command's length is 0.5), towards (0.6, 0.8). Every inference input of the
-    # sketch is rock.observation_frame's three newest frames, built from the sensors the world
+    # sketch is robot.observation_frame's three newest frames, built from the sensors the world
     # read at those steps' starts, quantised as deploy.quantize does: the command exactly, the
     # rest within one int8 step (float32 against float64).
     model = deploy.Int8Policy(deploy.SHIPPED_MODEL)
@@ -171,7 +171,7 @@ def test_a_non_unit_stick_reaches_the_policy_as_rock_stick_command_gives_it(defl
                                                                     0.8 * deflection)))
     stick = np.frombuffer(station.sent[-1][4:8], "<i2") / 32767        # as the packet carries it
     command = robot.stick_command(stick)
-    assert np.linalg.norm(command) == pytest.approx(max(deflection, rock.STICK_PRECISE), abs=1e-4)
+    assert np.linalg.norm(command) == pytest.approx(max(deflection, robot.STICK_PRECISE), abs=1e-4)
     start, sensors = log["start_us"], log["sensors"]
     inputs, actions = {}, {}                   # step -> its int8 input, its action (float32)
     for at, q, output in s.inferences:
@@ -191,7 +191,7 @@ def test_a_non_unit_stick_reaches_the_policy_as_rock_stick_command_gives_it(defl
         w, x, y, z = sensors[4 * n][:4].astype(float)
         return 1 - 2 * (x * x + y * y)
 
-    columns = [h * len(rock.OBS_SPEC) + rock.OBS_INDEX[name] for h in range(rock.OBS_HISTORY)
+    columns = [h * len(robot.OBS_SPEC) + robot.OBS_INDEX[name] for h in range(robot.OBS_HISTORY)
                for name in ("command_x", "command_y")]
     compared, off_by_one, last = 0, 0, None
     for n, q in inputs.items():
@@ -206,7 +206,7 @@ def test_a_non_unit_stick_reaches_the_policy_as_rock_stick_command_gives_it(defl
                                 f"{[name_of(i) for i in wrong]} (int8 {q[wrong].tolist()} "
                                 f"against {expected[wrong].tolist()})")
         compared, off_by_one, last = compared + 1, off_by_one + int((q != expected).sum()), q
-    assert compared >= 40 and off_by_one <= 0.01 * compared * rock.OBS_SIZE, (compared, off_by_one)
+    assert compared >= 40 and off_by_one <= 0.01 * compared * robot.OBS_SIZE, (compared, off_by_one)
     unit = deploy.quantize(np.tile(command / np.linalg.norm(command), 3), model.input_scale,
                            model.input_zero_point)
     assert not np.array_equal(unit, last[columns])        # a normalised command would not pass

@@ -5,6 +5,7 @@ import torch
 
 import recipe
 import agent
+import robot
 import rock
 import train
 from test_train import tiny
@@ -13,7 +14,7 @@ from test_train import tiny
 def test_behaviour_clone_fits_the_projection_controller():
     env = rock.RockEnv(coast_steps=0)
     obs, _ = env.reset(seed=2)
-    controller = rock.ProjectionController()
+    controller = robot.ProjectionController()
     rows, labels = [], []
     for _ in range(400):
         action = controller(obs)
@@ -62,24 +63,24 @@ def test_projection_actions_match_the_projection_controller():
         env.close()
     batch = np.array(batch)
     # fresh, so kd plays no part
-    expected = np.array([rock.ProjectionController()(o) for o in batch])
-    np.testing.assert_allclose(recipe.projection_actions(batch), expected, atol=1e-6)
+    expected = np.array([robot.ProjectionController()(o) for o in batch])
+    np.testing.assert_allclose(recipe.teacher_actions(batch), expected, atol=1e-6)
     assert 0.05 < np.mean(np.abs(expected) == 1.0) < 0.95  # both saturated and linear cases
     # The smooth teacher, by hand for motor angle 0 and projection angle e: kp e / 21 clipped, and
     # within 0.5 rad
     # of e = +-pi at most (pi - |e|) / 0.5 in size.
-    col = rock.OBS_INDEX
+    col = robot.OBS_INDEX
     errors = np.array([0.2, -0.5, 2.0, np.pi - 0.25, np.pi - 0.05, -np.pi + 0.05])
-    frames = np.zeros((len(errors), rock.OBS_SIZE), np.float32)
+    frames = np.zeros((len(errors), robot.OBS_SIZE), np.float32)
     frames[:, col["cos_motor_angle"]] = 1.0
     frames[:, col["sin_projection_angle"]], frames[:, col["cos_projection_angle"]] = np.sin(
         errors
     ), np.cos(errors)
-    smooth = recipe.projection_actions(frames, ramp_rad=0.5)[:, 0]
+    smooth = recipe.teacher_actions(frames, ramp_rad=0.5)[:, 0]
     np.testing.assert_allclose(smooth, [4 / 21, -10 / 21, 1.0, 0.5, 0.1, -0.1], atol=1e-5)
     # it jumps
     np.testing.assert_allclose(
-        recipe.projection_actions(frames)[3:, 0], [1.0, 1.0, -1.0], atol=1e-6
+        recipe.teacher_actions(frames)[3:, 0], [1.0, 1.0, -1.0], atol=1e-6
     )
 
 
@@ -94,8 +95,8 @@ def test_imitation_weight_falls_linearly_to_its_end_fraction():
 
 
 def test_the_stick_weights_the_imitation_from_the_commands_length():
-    obs = np.zeros((4, rock.OBS_SIZE), np.float32)
-    cx, cy = rock.OBS_INDEX["command_x"], rock.OBS_INDEX["command_y"]
+    obs = np.zeros((4, robot.OBS_SIZE), np.float32)
+    cx, cy = robot.OBS_INDEX["command_x"], robot.OBS_INDEX["command_y"]
     obs[:, [cx, cy]] = [[0.5, 0.0], [0.0, -0.75], [0.6, 0.8], [0.3, 0.4]]   # lengths .5 .75 1 .5
     # gait 0, 0.5, 1, 0: weight 1 - (1 - 0.2) x gait = 1, 0.6, 0.2, 1
     assert np.allclose(recipe.stick_weights(obs, 0.2), [1.0, 0.6, 0.2, 1.0])
@@ -105,10 +106,10 @@ def test_the_stick_weights_the_imitation_from_the_commands_length():
 
 def test_at_full_stick_with_imitation_full_stick_0_the_loss_is_ppos_alone():
     torch.manual_seed(0)
-    obs = torch.zeros(8, rock.OBS_SIZE)
-    obs[:, rock.OBS_INDEX["command_x"]] = 1.0                             # full stick, along x
-    obs[:, rock.OBS_INDEX["sin_projection_angle"]] = 1.0                  # theta = pi/2, q = 0:
-    obs[:, rock.OBS_INDEX["cos_motor_angle"]] = 1.0                       # the teacher says +1
+    obs = torch.zeros(8, robot.OBS_SIZE)
+    obs[:, robot.OBS_INDEX["command_x"]] = 1.0                             # full stick, along x
+    obs[:, robot.OBS_INDEX["sin_projection_angle"]] = 1.0                  # theta = pi/2, q = 0:
+    obs[:, robot.OBS_INDEX["cos_motor_angle"]] = 1.0                       # the teacher says +1
     batch, mean, ppo = {"obs": obs}, torch.zeros(8, 1), torch.tensor(0.25)
     loss = {}
     for full_stick in (0.0, 1.0):
@@ -120,9 +121,9 @@ def test_at_full_stick_with_imitation_full_stick_0_the_loss_is_ppos_alone():
 
 
 def test_the_stall_gate_drops_the_teacher_only_where_the_shell_rests_and_it_asks_for_little():
-    obs = np.zeros((4, rock.OBS_SIZE), np.float32)
-    gyro = rock.OBS_INDEX["gyro_w_rad_s"]
-    obs[:, gyro] = np.array([0.0, 0.5, 3.0, 0.0]) * rock.OBS_SCALES[gyro]  # rad/s, scaled
+    obs = np.zeros((4, robot.OBS_SIZE), np.float32)
+    gyro = robot.OBS_INDEX["gyro_w_rad_s"]
+    obs[:, gyro] = np.array([0.0, 0.5, 3.0, 0.0]) * robot.OBS_SCALES[gyro]  # rad/s, scaled
     teacher = np.array([0.03, 0.0, 0.0, -1.0])        # at rest / slow / rolling / from rest
     # max(|w| / 1 rad/s, |a| / 0.5): 0.06, 0.5, 1 (clipped), 1 (clipped)
     assert np.allclose(recipe.stall_gates(obs, teacher, 1.0), [0.06, 0.5, 1.0, 1.0])
@@ -136,11 +137,11 @@ def test_the_stall_gate_drops_the_teacher_only_where_the_shell_rests_and_it_asks
 
 
 def test_the_stall_gate_and_kick_spare_the_fast_gaits_copy_at_full_stick():
-    obs = torch.zeros(2, rock.OBS_SIZE)
-    obs[0, rock.OBS_INDEX["command_x"]] = 0.5                             # precise stick
-    obs[1, rock.OBS_INDEX["command_x"]] = 1.0                             # full stick
-    obs[:, rock.OBS_INDEX["cos_projection_angle"]] = 1.0                  # theta = 0 = q: the
-    obs[:, rock.OBS_INDEX["cos_motor_angle"]] = 1.0                       # teacher asks for 0
+    obs = torch.zeros(2, robot.OBS_SIZE)
+    obs[0, robot.OBS_INDEX["command_x"]] = 0.5                             # precise stick
+    obs[1, robot.OBS_INDEX["command_x"]] = 1.0                             # full stick
+    obs[:, robot.OBS_INDEX["cos_projection_angle"]] = 1.0                  # theta = 0 = q: the
+    obs[:, robot.OBS_INDEX["cos_motor_angle"]] = 1.0                       # teacher asks for 0
     model = agent.ActorCritic(hidden=(8,))
     config = recipe.RecipeConfig(imitation_coef=1.0, keep_fast_gait=True, stall_gate_rad_s=1.0)
     extension = recipe.Recipe(config, train.TrainConfig(total_steps=1000))
@@ -179,10 +180,10 @@ def test_the_imitation_begins_at_imitation_start():
 def test_keep_fast_gait_targets_the_frozen_actor_at_full_stick_the_controller_at_precise():
     torch.manual_seed(0)
     model = agent.ActorCritic(hidden=(8,))
-    obs = torch.zeros(3, rock.OBS_SIZE)
-    obs[:, rock.OBS_INDEX["sin_projection_angle"]] = 1.0                  # theta = pi/2, q = 0:
-    obs[:, rock.OBS_INDEX["cos_motor_angle"]] = 1.0                       # the teacher says +1
-    obs[:, rock.OBS_INDEX["command_x"]] = torch.tensor([1.0, 0.5, 0.75])  # gait 1, 0, 0.5
+    obs = torch.zeros(3, robot.OBS_SIZE)
+    obs[:, robot.OBS_INDEX["sin_projection_angle"]] = 1.0                  # theta = pi/2, q = 0:
+    obs[:, robot.OBS_INDEX["cos_motor_angle"]] = 1.0                       # the teacher says +1
+    obs[:, robot.OBS_INDEX["command_x"]] = torch.tensor([1.0, 0.5, 0.75])  # gait 1, 0, 0.5
     config = recipe.RecipeConfig(imitation_coef=1.0, keep_fast_gait=True)
     extension = recipe.Recipe(config, train.TrainConfig(total_steps=1000))
     extension.warm_start(model, None, None, train.TrainConfig(total_steps=1000))

@@ -9,6 +9,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
+import robot
 import rock
 from examples import compare
 
@@ -21,16 +22,16 @@ def quat_about(axis, angle):
 
 def test_projection_angle_hand_poses():
     upright = [0, 0, 0, 1]                       # u = x, v = y, w = z
-    assert rock.projection_angle(upright, (1, 0)) == pytest.approx(0.0)
-    assert rock.projection_angle(upright, (0, 1)) == pytest.approx(math.pi / 2)
-    assert rock.projection_angle(upright, (-1, 0)) == pytest.approx(math.pi)
+    assert robot.projection_angle(upright, (1, 0)) == pytest.approx(0.0)
+    assert robot.projection_angle(upright, (0, 1)) == pytest.approx(math.pi / 2)
+    assert robot.projection_angle(upright, (-1, 0)) == pytest.approx(math.pi)
     # upside down (pi about x): u = x, v = -y, w = -z; atan2(1, 0) = pi/2, plus pi for w_z < 0
     flipped = quat_about([1, 0, 0], math.pi)
-    assert rock.projection_angle(flipped, (0, 1)) == pytest.approx(1.5 * math.pi)
+    assert robot.projection_angle(flipped, (0, 1)) == pytest.approx(1.5 * math.pi)
     # yawed 90 deg: u = y, v = -x; d = x is along -v:
     # atan2(u_x d_y - u_y d_x, v_y d_x - v_x d_y) = atan2(-1, 0)
     yawed = quat_about([0, 0, 1], math.pi / 2)
-    assert rock.projection_angle(yawed, (1, 0)) == pytest.approx(-math.pi / 2)
+    assert robot.projection_angle(yawed, (1, 0)) == pytest.approx(-math.pi / 2)
 
 
 def test_projection_angle_points_the_pendulum_along_the_command():
@@ -41,10 +42,10 @@ def test_projection_angle_points_the_pendulum_along_the_command():
         q /= np.linalg.norm(q)
         d = rng.normal(size=2)
         d /= np.linalg.norm(d)
-        rotation = rock.rotation_matrix(q)
+        rotation = robot.rotation_matrix(q)
         if abs(rotation[2, 2]) < 0.05:
             continue
-        theta = rock.projection_angle(q, d)
+        theta = robot.projection_angle(q, d)
         pendulum = math.cos(theta) * rotation[:, 0] + math.sin(theta) * rotation[:, 1]
         ground = pendulum[:2]
         assert abs(ground[0] * d[1] - ground[1] * d[0]) < 1e-9          # parallel to d (eq. 1)
@@ -54,16 +55,16 @@ def test_projection_angle_points_the_pendulum_along_the_command():
 
 
 def test_projection_angle_unwraps_to_the_nearest_rotation():
-    theta = rock.projection_angle([0, 0, 0, 1], (0, 1), motor_angle=10.0)
+    theta = robot.projection_angle([0, 0, 0, 1], (0, 1), motor_angle=10.0)
     assert abs(theta - 10.0) <= math.pi
     assert math.remainder(theta - math.pi / 2, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_observation_frame_scales_clips_and_orders():
-    frame = rock.observation_frame(0.5, (0.6, 0.8), [0, 0, 0, -1.0], (6.0, -30.0, 48.0), 0.3, 18.75)
-    names = [name for name, _ in rock.OBS_SPEC]
+    frame = robot.observation_frame(0.5, (0.6, 0.8), [0, 0, 0, -1.0], (6.0, -30.0, 48.0), 0.3, 18.75)
+    names = [name for name, _ in robot.OBS_SPEC]
     value = dict(zip(names, frame))
-    assert len(frame) == 15 and rock.OBS_SIZE == 45
+    assert len(frame) == 15 and robot.OBS_SIZE == 45
     assert value["last_action"] == 0.5 and value["command_x"] == 0.6
     assert value["quat_w"] == 1.0                      # -q flipped to w >= 0
     assert value["gyro_w_rad_s"] == 1.0                # 48 / 24 = 2, clipped
@@ -77,19 +78,19 @@ def test_observation_frame_scales_clips_and_orders():
 
 
 def test_motor_model_numbers():
-    params = rock.RockParams()
-    assert rock.motor_torque(params, 21.0, 0.0) == pytest.approx(0.16)  # V = 42 clipped to 15
-    assert rock.motor_torque(params, 5.0, 0.0) == pytest.approx(0.16 * 10 / 15)         # V = 2 x 5
+    params = robot.RockParams()
+    assert robot.motor_torque(params, 21.0, 0.0) == pytest.approx(0.16)  # V = 42 clipped to 15
+    assert robot.motor_torque(params, 5.0, 0.0) == pytest.approx(0.16 * 10 / 15)         # V = 2 x 5
     # full voltage, no-load speed
-    assert rock.motor_torque(params, 300.0, 276.0) == pytest.approx(0.0, abs=1e-12)
-    assert rock.motor_torque(params, 0.0, 10.0, gain=4.0) == pytest.approx(
+    assert robot.motor_torque(params, 300.0, 276.0) == pytest.approx(0.0, abs=1e-12)
+    assert robot.motor_torque(params, 0.0, 10.0, gain=4.0) == pytest.approx(
         0.16 * (-15 / 15 - 10 / 276)
     )
 
 
 def test_reward_terms_by_hand():
-    weights = rock.TaskConfig().reward_weights
-    terms = rock.reward_terms(
+    weights = robot.TaskConfig().reward_weights
+    terms = robot.reward_terms(
         np.array([0.3, 0.4]), np.array([1.0, 0.0]), 0.5, 0.0, 10.0, 8.0, 2.0, weights, 0.012
     )
     assert terms["direction"] == pytest.approx(100 * 0.3 * 0.012)
@@ -98,25 +99,25 @@ def test_reward_terms_by_hand():
     assert terms["action_rate"] == pytest.approx(-0.25 * 0.012)
     assert terms["motor_velocity_rate"] == pytest.approx(-0.1 * 4.0 * 0.012)
     assert terms["keep_rolling"] == pytest.approx(3 * 0.012)
-    fast = rock.reward_terms(
+    fast = robot.reward_terms(
         np.array([2.0, 0.0]), np.array([1.0, 0.0]), 0, 0, 0, 0, 0, weights, 0.012
     )
     assert fast["direction"] == pytest.approx(100 * 0.5 * 0.012)         # capped at 0.5 m/s
     assert terms["drift"] == 0.0                                      # not the authors': off
-    weights = rock.reward_weights("drift=-200")
-    drifting = rock.reward_terms(np.array([0.3, 0.4]), np.array([1.0, 0.0]), 0, 0, 0, 0, 0,
+    weights = robot.reward_weights("drift=-200")
+    drifting = robot.reward_terms(np.array([0.3, 0.4]), np.array([1.0, 0.0]), 0, 0, 0, 0, 0,
                                  weights, 0.012, mean_velocity_xy=np.array([0.3, -0.1]))
     assert drifting["drift"] == pytest.approx(-200 * 0.1 * 0.012)     # the averaged sideways part
-    weights = rock.reward_weights("heading=-30")
+    weights = robot.reward_weights("heading=-30")
     for mean, expected in (((0.3, 0.0), 0.0), ((0.1, -0.1), 0.25), ((-0.2, 0.0), 1.0),
                            ((0.03, 0.0), 1.0)):        # slower than 0.05 m/s: standing still
-        terms = rock.reward_terms(np.array([0.3, 0.4]), np.array([1.0, 0.0]), 0, 0, 0, 0, 0,
+        terms = robot.reward_terms(np.array([0.3, 0.4]), np.array([1.0, 0.0]), 0, 0, 0, 0, 0,
                                   weights, 0.012, mean_velocity_xy=np.array(mean))
         assert terms["heading"] == pytest.approx(-30 * expected * 0.012)
 
 
 def test_cross_track_is_the_distance_from_the_tape():
-    weights = rock.reward_weights("cross_track=-100")
+    weights = robot.reward_weights("cross_track=-100")
     for mode in ("tape", "direction"):
         env = rock.RockEnv(terrain="flat", coast_steps=0, command_mode=mode,
                            reward_weights=weights)
@@ -140,10 +141,10 @@ def test_cross_track_is_the_distance_from_the_tape():
 
 def test_drift_averages_the_velocity_over_drift_time():
     env = rock.RockEnv(terrain="flat", coast_steps=0,
-                       reward_weights=rock.reward_weights("drift=-200"))
+                       reward_weights=robot.reward_weights("drift=-200"))
     try:
         env.reset(seed=2)
-        mean, alpha = np.zeros(2), 0.012 / rock.DRIFT_TIME_S
+        mean, alpha = np.zeros(2), 0.012 / robot.DRIFT_TIME_S
         for _ in range(50):
             _, _, _, _, info = env.step([1.0])
             mean += alpha * (np.asarray(info["velocity"][:2]) - mean)
@@ -164,8 +165,8 @@ def test_same_seed_same_trajectory_and_obs_matches_state():
             obs, reward, *_ = env.step([math.sin(k / 5)])
             rows.append(obs)
         position, quat, linear, angular, motor_angle, motor_velocity = env.state()
-        gyro = rock.rotation_matrix(quat).T @ np.asarray(angular)
-        frame = rock.observation_frame(
+        gyro = robot.rotation_matrix(quat).T @ np.asarray(angular)
+        frame = robot.observation_frame(
             math.sin(59 / 5), env.command, quat, gyro, motor_angle, motor_velocity
         )
         assert np.allclose(obs[:15], frame, atol=1e-6)
@@ -210,7 +211,7 @@ def test_bad_inputs_raise():
         with pytest.raises(ValueError, match=message):
             env.reset(options=options)
     with pytest.raises(ValueError, match="45"):
-        rock.ProjectionController()(np.zeros(44))
+        robot.ProjectionController()(np.zeros(44))
     env.step([0.0])  # still usable after the errors
     env.close()
     env.close()                                                           # twice is fine
@@ -219,7 +220,7 @@ def test_bad_inputs_raise():
     with pytest.raises(ValueError, match="terrain"):
         rock.RockEnv(terrain="ice")
     with pytest.raises(ValueError, match="whole number"):
-        rock.RockEnv(params=rock.RockParams(control_period_s=0.012, physics_dt_s=0.005))
+        rock.RockEnv(params=robot.RockParams(control_period_s=0.012, physics_dt_s=0.005))
 
 
 def test_blow_up_ends_the_episode_with_a_reason():
@@ -252,7 +253,7 @@ def test_robot_rests_on_its_shell():
 
 def test_projection_controller_tracks_on_flat_ground():
     score = compare.evaluate_tracking(
-        rock.ProjectionController(), episodes=2, seed=0, terrain="flat", randomize=False
+        robot.ProjectionController(), episodes=2, seed=0, terrain="flat", randomize=False
     )
     assert score["velocity_along_m_s"] > 0.2
     assert score["heading_error_deg"] < 60
@@ -329,7 +330,7 @@ def test_episode_s_truncates_at_the_one_time_limit():
     env.reset(seed=0)
     flags = [env.step([0.0])[3] for _ in range(83)]
     assert flags == [False] * 82 + [True]                      # round(1 / 0.012) = 83 steps
-    assert env.max_steps == rock.episode_steps(env.task, env.params) == 83
+    assert env.max_steps == robot.episode_steps(env.task, env.params) == 83
     env.close()
 
 
@@ -415,17 +416,17 @@ def test_impossible_waypoints_raise_instead_of_looping():
 )
 def test_bad_physical_parameters_name_the_field(field, value):
     with pytest.raises(ValueError, match=rf"RockParams\.{field} = .* outside the allowed range"):
-        rock.RockParams(**{field: value})
+        robot.RockParams(**{field: value})
 
 
 def test_partial_reward_weights_are_refused():
     with pytest.raises(ValueError, match="needs exactly"):
-        rock.TaskConfig(reward_weights={"direction": 1.0})
+        robot.TaskConfig(reward_weights={"direction": 1.0})
 
 
 def test_firmware_loop_applies_the_voltage_late_and_once_per_step():
     def first_steps(**params):
-        env = rock.RockEnv(params=rock.RockParams(**params), coast_steps=0, max_lean_deg=0.0)
+        env = rock.RockEnv(params=robot.RockParams(**params), coast_steps=0, max_lean_deg=0.0)
         env.reset(seed=0, options={"motor_angle": 0.0})
         speeds = [env.step([1.0])[4] and env.state().motor_velocity for _ in range(3)]
         env.close()
@@ -437,15 +438,15 @@ def test_firmware_loop_applies_the_voltage_late_and_once_per_step():
     assert once_now[0] == pytest.approx(every_substep[0], rel=0.05)
     assert 0.1 * once_now[0] < once_late[0] < 0.5 * once_now[0]
     with pytest.raises(ValueError, match="action_delay_s"):
-        rock.RockParams(action_delay_s=0.012)
+        robot.RockParams(action_delay_s=0.012)
 
 
 @pytest.mark.parametrize("make, message", [
-    (lambda: rock.ProjectionController(kp_rad_s_per_rad=float("nan")), r"ProjectionController\.kp"),
-    (lambda: rock.ProjectionController(dt_s=0.0), r"ProjectionController\.dt"),
-    (lambda: rock.TaskConfig(command_period_s=(5.0, 3.0)), "command_period_s"),
-    (lambda: rock.TaskConfig(terrain_height_m=(0.03, -0.01)), "terrain_height_m"),
-    (lambda: compare.evaluate_tracking(rock.ProjectionController(), episodes=0), "episodes=0")])
+    (lambda: robot.ProjectionController(kp_rad_s_per_rad=float("nan")), r"ProjectionController\.kp"),
+    (lambda: robot.ProjectionController(dt_s=0.0), r"ProjectionController\.dt"),
+    (lambda: robot.TaskConfig(command_period_s=(5.0, 3.0)), "command_period_s"),
+    (lambda: robot.TaskConfig(terrain_height_m=(0.03, -0.01)), "terrain_height_m"),
+    (lambda: compare.evaluate_tracking(robot.ProjectionController(), episodes=0), "episodes=0")])
 def test_more_bad_settings_name_themselves(make, message):
     with pytest.raises(ValueError, match=message):
         make()
@@ -463,7 +464,7 @@ def test_the_reward_is_scored_against_the_command_the_action_saw(mode):
             velocity = info["velocity"][:2]
             assert not np.array_equal(env.command, seen)          # the next command differs
             np.testing.assert_array_equal(info["command"], seen)
-            expected = rock.REWARD_WEIGHTS["direction"] * min(velocity @ seen, 0.5) * 0.012
+            expected = robot.REWARD_WEIGHTS["direction"] * min(velocity @ seen, 0.5) * 0.012
             assert info["reward_terms"]["direction"] == pytest.approx(expected, abs=1e-12)
         assert abs(velocity @ seen) > 0.01                        # rolling by then
     finally:
@@ -499,14 +500,14 @@ def test_each_episode_starts_at_a_random_point_of_the_coasting_period():
 
 
 def test_the_stick_sets_direction_and_gait_and_a_centred_stick_holds_action_0():
-    assert rock.stick_command((0.05, 0.0)) is None                            # the dead zone
-    assert np.allclose(rock.stick_command((0.0, 0.2)), (0.0, rock.STICK_PRECISE))  # precise gait
-    assert np.allclose(rock.stick_command((0.45, -0.6)), (0.45, -0.6))        # length 0.75 kept
-    assert np.allclose(rock.gait([[0.0, 0.5], [0.6, 0.45], [1.0, 0.0]]), [0.0, 0.5, 1.0])
+    assert robot.stick_command((0.05, 0.0)) is None                            # the dead zone
+    assert np.allclose(robot.stick_command((0.0, 0.2)), (0.0, robot.STICK_PRECISE))  # precise gait
+    assert np.allclose(robot.stick_command((0.45, -0.6)), (0.45, -0.6))        # length 0.75 kept
+    assert np.allclose(robot.gait([[0.0, 0.5], [0.6, 0.45], [1.0, 0.0]]), [0.0, 0.5, 1.0])
     env = rock.RockEnv(terrain="flat", coast_steps=0)
     try:
-        obs, info = env.reset(seed=0, options={"command": rock.stick((0.0, 1.0), 0.75)})
-        assert np.allclose(obs[[rock.OBS_INDEX["command_x"], rock.OBS_INDEX["command_y"]]],
+        obs, info = env.reset(seed=0, options={"command": robot.stick((0.0, 1.0), 0.75)})
+        assert np.allclose(obs[[robot.OBS_INDEX["command_x"], robot.OBS_INDEX["command_y"]]],
                            (0.0, 0.75))                                         # the policy sees it
         assert np.allclose(info["command"], (0.0, 1.0)) and info["deflection"] == 0.75
         _, _, _, _, info = env.step([1.0])
@@ -515,20 +516,20 @@ def test_the_stick_sets_direction_and_gait_and_a_centred_stick_holds_action_0():
         obs, _, _, _, info = env.step([1.0])
         assert info["coasting"] and env.last_action == 0.0
         assert np.allclose(info["command"], (0.0, 1.0))                         # direction kept
-        assert np.allclose(obs[[rock.OBS_INDEX["command_x"], rock.OBS_INDEX["command_y"]]],
+        assert np.allclose(obs[[robot.OBS_INDEX["command_x"], robot.OBS_INDEX["command_y"]]],
                            (0.0, 0.75))                              # and the policy's command
-        env.set_command(rock.stick((1.0, 0.0), 0.3))                            # precise gait
-        assert np.allclose(env.command, (rock.STICK_PRECISE, 0.0)) and not env.centred
+        env.set_command(robot.stick((1.0, 0.0), 0.3))                            # precise gait
+        assert np.allclose(env.command, (robot.STICK_PRECISE, 0.0)) and not env.centred
         _, info = env.reset(seed=1, options={"command": (0.0, 0.0)})            # centred at reset
         assert env.centred and env.step([1.0])[4]["coasting"]
     finally:
         env.close()
     with pytest.raises(ValueError, match=r"TaskConfig.stick_range = \(0.3, 1\) must be"):
-        rock.TaskConfig(stick_range=(0.3, 1))
+        robot.TaskConfig(stick_range=(0.3, 1))
 
 
 def test_training_draws_the_deflection_with_each_new_command():
-    env = rock.RockEnv(terrain="flat", stick_range=(rock.STICK_PRECISE, rock.STICK_FULL),
+    env = rock.RockEnv(terrain="flat", stick_range=(robot.STICK_PRECISE, robot.STICK_FULL),
                        command_period_s=(0.012, 0.012))
     try:
         env.reset(seed=0)

@@ -110,7 +110,7 @@ def test_tiny_training_checkpoints_loads_and_resumes(tmp_path):
     assert result["iteration"] == 2 and os.path.exists(result["checkpoint"])
     assert not os.path.exists(result["checkpoint"] + ".tmp")
     policy = agent.load_policy(result["checkpoint"])
-    action = policy(np.zeros(rock.OBS_SIZE, np.float32))
+    action = policy(np.zeros(robot.OBS_SIZE, np.float32))
     assert action.shape == (1,) and -1 <= action[0] <= 1
     with pytest.raises(ValueError, match="shape"):
         policy(np.zeros(44, np.float32))
@@ -149,7 +149,7 @@ def test_ship_keeps_the_policy_and_drops_the_optimiser(tmp_path):
     shipped = agent.ship(result["checkpoint"], str(tmp_path / "policy.pt"))
     assert os.path.getsize(shipped) < 0.5 * os.path.getsize(result["checkpoint"])
     full, slim = agent.load_policy(result["checkpoint"]), agent.load_policy(shipped)
-    obs = np.random.default_rng(0).uniform(-1, 1, rock.OBS_SIZE).astype(np.float32)
+    obs = np.random.default_rng(0).uniform(-1, 1, robot.OBS_SIZE).astype(np.float32)
     assert np.array_equal(full(obs), slim(obs))
     assert open(tmp_path / "policy_log.csv").read() == open(result["log"]).read()
 

@@ -31,11 +31,12 @@
 # %%
 import math
 
-import configs  # first: it pins the CPU kernels before numpy and torch load
+import cpu; cpu.pin()  # noqa: E702  first: the CPU kernels, before numpy and torch load
 import matplotlib.pyplot as plt
 import numpy as np
 
 import agent
+import robot
 import rock
 import shell
 from examples import compare, projection_demo, rectangle
@@ -80,10 +81,10 @@ plt.show()
 # %%
 tilt = math.radians(30)
 quat = [math.sin(tilt / 2), 0.0, 0.0, math.cos(tilt / 2)]           # x, y, z, w: 30 deg about x
-rotation = rock.rotation_matrix(quat)
+rotation = robot.rotation_matrix(quat)
 u, v = rotation[:, 0], rotation[:, 1]
 for direction in ([1.0, 0.0], [math.sqrt(0.5), math.sqrt(0.5)]):
-    theta = rock.projection_angle(quat, direction)
+    theta = robot.projection_angle(quat, direction)
     pendulum = math.cos(theta) * u + math.sin(theta) * v             # in the world frame
     ground = pendulum[:2] / np.linalg.norm(pendulum[:2])
     cross = ground[0] * direction[1] - ground[1] * direction[0]
@@ -100,7 +101,7 @@ for direction in ([1.0, 0.0], [math.sqrt(0.5), math.sqrt(0.5)]):
 # toward the environment's random command; `reward_terms` are the reward's parts at the last step.
 
 # %%
-controller = rock.ProjectionController()
+controller = robot.ProjectionController()
 env = rock.RockEnv(terrain="flat", coast_steps=0)     # no forced coasting (training uses it)
 obs, info = env.reset(seed=0)
 start = info["position"][:2].copy()
@@ -135,7 +136,7 @@ plt.show()
 # %%
 policy = agent.load_policy()                      # policies/rock_policy.pt
 obs, _ = rock.RockEnv(terrain="flat").reset(seed=0)
-print("policy:", policy(obs), " projection controller:", rock.ProjectionController()(obs))
+print("policy:", policy(obs), " projection controller:", robot.ProjectionController()(obs))
 
 # %% [markdown]
 # ## The rectangle: the controller beside the policy
@@ -173,7 +174,7 @@ plt.show()
 
 # %%
 scores = {name: compare.evaluate_tracking(controller, episodes=6, seed=200_001)
-          for name, controller in (("projection", rock.ProjectionController()),
+          for name, controller in (("projection", robot.ProjectionController()),
                                    ("policy", policy))}
 for name, score in scores.items():
     print(f"{name:>10}: v.d {score['velocity_along_m_s']:.3f} +- "

@@ -26,7 +26,7 @@
 # %%
 import os
 
-import configs  # first: it pins the CPU kernels before numpy and torch load
+import cpu; cpu.pin()  # noqa: E702  first: the CPU kernels, before numpy and torch load
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -34,6 +34,7 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")          # TensorFlow's start
 
 import agent
 import deploy                    # without the deploy extra: an ImportError naming it
+import robot
 import rock
 
 # %% [markdown]
@@ -49,7 +50,7 @@ policy = agent.load_policy()                       # the shipped policy
 calibration = deploy.rollout_observations(policy, episodes=2, seed=20_000)
 held_out = deploy.rollout_observations(policy, episodes=1, seed=30_000)
 print(f"{len(calibration)} calibration and {len(held_out)} held-out observations, "
-      f"{rock.OBS_SIZE} values each, all in [{calibration.min():.2f}, {calibration.max():.2f}]")
+      f"{robot.OBS_SIZE} values each, all in [{calibration.min():.2f}, {calibration.max():.2f}]")
 
 # %% [markdown]
 # ## Four weight schemes

@@ -23,11 +23,12 @@
 # About a minute. Make it with `jupytext --to ipynb examples/notebooks/04_speed_and_precision.py`.
 
 # %%
-import configs  # first: it pins the CPU kernels before numpy and torch load
+import cpu; cpu.pin()  # noqa: E702  first: the CPU kernels, before numpy and torch load
 import matplotlib.pyplot as plt
 import numpy as np
 
 import agent
+import robot
 import rock
 from examples import compare, rectangle
 
@@ -110,7 +111,7 @@ plt.show()
 # %%
 policy = agent.load_policy()                 # the shipped policy: nothing trains here
 results = {name: compare.evaluate_tracking(controller, episodes=8, seed=200_001)
-           for name, controller in (("projection", rock.ProjectionController()),
+           for name, controller in (("projection", robot.ProjectionController()),
                                     ("policy", policy))}
 differences = (np.array(results["policy"]["per_episode_velocity_along_m_s"])
                - np.array(results["projection"]["per_episode_velocity_along_m_s"]))

@@ -1,7 +1,8 @@
 """The firmware in the loop: firmware/rock/rock.ino itself, compiled on the host with g++ against
 the stand-ins of firmware/sitl/include, steering the simulated robot (rock.RockEnv).
 
-    python -c "import sitl; s = sitl.Sitl(); s.boot(); s.run_until(2e6); print(s.serial())"
+    python -c "from firmware import sitl; s = sitl.Sitl(); s.boot(); s.run_until(2e6); \
+print(s.serial())"
 
 The sketch runs as a coroutine in a world (firmware/sitl/world.cpp) whose time is virtual: every
 call the sketch makes costs its entry of robot.FIRMWARE_BUDGET_US. The world holds what outlives a
@@ -23,15 +24,13 @@ import shutil
 import subprocess
 import tempfile
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 
+import firmware
 import robot
-import rock
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-FIRMWARE = os.path.join(HERE, "firmware")
-SITL_DIR = os.path.join(FIRMWARE, "sitl")
+SITL_DIR = os.path.dirname(os.path.abspath(__file__))
+FIRMWARE = os.path.dirname(SITL_DIR)
 STATION_MAC = "24:6F:28:00:00:01"
 """The station the world's radio speaks as (world.cpp); the SITL build pairs the sketch with it."""
 STOP, PROJECTION, POLICY = 0, 1, 2
@@ -47,8 +46,8 @@ def _sources():
                                                               "model_data.h")]
     files += [os.path.join(core, name) for name in ("rock_core.h", "rock_config.h")]
     for folder, _, names in os.walk(SITL_DIR):
-        files += [os.path.join(folder, n) for n in sorted(names) if n.endswith((".h", ".hpp",
-                                                                                ".cpp"))]
+        files += [os.path.join(folder, n) for n in sorted(names)
+                  if n.endswith((".h", ".hpp", ".cpp"))]
     return sorted(files)
 
 
@@ -66,7 +65,6 @@ def build(out_dir=None) -> dict:
              "sketch": os.path.join(out_dir, "sketch.so")}
     if all(os.path.exists(p) for p in paths.values()):
         return paths
-    import firmware
     os.makedirs(out_dir, exist_ok=True)
     core = os.path.join(FIRMWARE, "libraries", "rock_core", "src")
     shutil.copy(os.path.join(core, "rock_core.h"), out_dir)
@@ -172,11 +170,8 @@ class Sitl:
         model_bytes = ctypes.string_at(address, self.model_len)
         if model_bytes not in self.models:
             self.models[model_bytes] = self.int8(model_bytes)
-        interpreter = self.models[model_bytes].interpreter
-        q = np.ctypeslib.as_array(self.world.sitl_infer_input(), (rock.OBS_SIZE,)).copy()
-        interpreter.set_input(q[None], 0)
-        interpreter.invoke()
-        output = int(interpreter.get_output(0)[0, 0])
+        q = np.ctypeslib.as_array(self.world.sitl_infer_input(), (robot.OBS_SIZE,)).copy()
+        output = self.models[model_bytes].invoke(q)
         self.world.sitl_infer_output(output)
         self.inferences.append((self.now_us(), q, output))
 
@@ -187,11 +182,11 @@ class Sitl:
         return text
 
     def set_world(self, state, battery_v) -> np.ndarray:
-        """The sensors' truth: a rock.State (PyBullet's quaternion, world angular velocity).
+        """The sensors' truth: a robot.State (PyBullet's quaternion, world angular velocity).
         Returns what the world's sensors now read, as float32: quaternion (w, x, y, z), body
         angular velocity (u, v, w), motor angle, motor velocity (SENSORS names them)."""
         x, y, z, w = state.quat
-        gyro_body = rock.rotation_matrix(state.quat).T @ np.asarray(state.angular)
+        gyro_body = robot.rotation_matrix(state.quat).T @ np.asarray(state.angular)
         sensors = np.array([w, x, y, z, *gyro_body, state.motor_angle, state.motor_velocity],
                            dtype=np.float32)
         values = [float(v) for v in sensors]
@@ -234,7 +229,7 @@ def crc8(data) -> int:
 
 def pack_command(mode, stick, nonce, sequence) -> bytes:
     """The station's version 2 command packet (rock_core.h, rock_pack_command): 17 bytes. stick:
-    the joystick's deflection vector (rock.stick; (0, 0) centred), each component clipped to
+    the joystick's deflection vector (robot.stick; (0, 0) centred), each component clipped to
     [-1, 1] as the int16 needs; the robot refuses one longer than full (rock_parse_command)."""
     sx, sy = (int(round(float(np.clip(v, -1, 1)) * 32767)) for v in stick)
     body = (b"RK\x02" + bytes([mode]) + sx.to_bytes(2, "little", signed=True)
@@ -260,7 +255,7 @@ class Station:
     with the nonce last heard in telemetry and a sequence counting up; the radio loses a packet
     with probability loss, delays each by delay_us, and replays an old one with probability
     replay. silent stops it sending; fixed_mode, when set, is sent whatever the operator asks.
-    stick is the joystick's deflection vector (rock.stick), (0, 0) when centred; deliveries
+    stick is the joystick's deflection vector (robot.stick), (0, 0) when centred; deliveries
     lists (time_us, packet) of every packet delivered, replays included."""
 
     def __init__(self, period_ms=20, loss=0.0, delay_us=1000, replay=0.0, seed=0):
@@ -299,7 +294,7 @@ def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, batter
                hold=True, events=(), until=None) -> dict:
     """Boots the sketch and runs it against env (reset already) for seconds of world time after
     setup() returned. operator(position_xy, t_s) -> (mode, stick), or None to keep them, is the
-    person at the station (stick: the joystick's deflection vector, rock.stick; (0, 0) centred);
+    person at the station (stick: the joystick's deflection vector, robot.stick; (0, 0) centred);
     battery_v(t_s) the pack's voltage (default 22.2 V); events a list of (t_s, function(sitl,
     station)) applied once at t_s. With hold the robot is held still (no physics) until the
     module first drives, and then released at the start of that control step.
@@ -348,8 +343,8 @@ def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, batter
             replay = [(t_k, volts)]
         for t, v in replay:
             torque = (lambda w: 0.0) if v is None else \
-                (lambda w, v=v: rock.volts_torque(env.params, v, w))
-            env._drive(torque, 1)
+                (lambda w, v=v: robot.volts_torque(env.params, v, w))
+            env.drive(torque, 1)
             state = env.state()
             log["t_s"].append((t - start) * 1e-6)
             log["position"].append(np.array(state.position))
