@@ -15,10 +15,10 @@ import argparse
 import functools
 import os
 
-import agent
-import examples
 if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
     import cpu; cpu.pin()  # noqa: E702
+import agent
+import examples
 import robot
 import rock
 import train

@@ -3,7 +3,6 @@ import math
 import os
 import sys
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import pytest
 import pybullet as p

@@ -7,13 +7,12 @@ import re
 import shutil
 import subprocess
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import pytest
 
 import robot
 import rock
-from sitl import crc8  # the station's CRC-8 in Python, written once
+from firmware.sitl import crc8  # the station's CRC-8 in Python, written once
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 CORE = os.path.join(ROOT, "firmware", "libraries", "rock_core", "src")

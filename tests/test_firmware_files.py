@@ -3,6 +3,7 @@ import re
 
 import pytest
 
+import agent
 import firmware
 
 
@@ -11,10 +12,10 @@ def test_files_are_written_together_or_not_at_all(tmp_path):
     blocked = tmp_path / "sub"
     blocked.write_text("a file where a directory should be")
     with pytest.raises(OSError):
-        firmware.write_together({str(tmp_path / "a.txt"): "new a", str(blocked / "b.txt"): "new b"})
+        agent.write_together({str(tmp_path / "a.txt"): "new a", str(blocked / "b.txt"): "new b"})
     assert (tmp_path / "a.txt").read_text() == "old a"        # the first file was not replaced
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "sub"]
-    written = firmware.write_together(
+    written = agent.write_together(
         {str(tmp_path / "a.txt"): "new a", str(tmp_path / "c.bin"): b"\x01"}
     )
     assert (tmp_path / "a.txt").read_text() == "new a" and len(written) == 2

@@ -10,7 +10,7 @@ import subprocess
 
 import pytest
 
-from sitl import crc8   # the CRC-8 (poly 0x07) written once, in Python
+from firmware.sitl import crc8   # the CRC-8 (poly 0x07) written once, in Python
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 CORE = os.path.join(ROOT, "firmware", "libraries", "rock_core", "src")

@@ -1,16 +1,15 @@
-"""rock.ino itself, compiled on the host (sitl.py, firmware/sitl/), steering the simulated robot:
+"""rock.ino itself, compiled on the host (firmware/sitl/), steering the simulated robot:
 the simulator's firmware_loop against the sketch on one trajectory, and faults played through the
 sketch's real glue. Times are from the end of setup() (t = 0); the robot steps every 12 ms."""
 import math
 import shutil
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import pytest
 
 import robot
 import rock
-import sitl
+from firmware import sitl
 
 pytestmark = pytest.mark.skipif(shutil.which("g++") is None, reason="g++ is not installed")
 # The sketch's inference runs in the host's TFLite Micro: without the deploy extra the file skips

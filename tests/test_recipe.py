@@ -1,4 +1,3 @@
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import numpy as np
 import pytest
 import torch
@@ -36,21 +35,7 @@ def test_behaviour_clone_fits_the_projection_controller():
     assert after < 0.1 * before and after < 0.02
 
 
-def test_critic_warmup_leaves_the_actor_as_it_was(tmp_path):
-    torch.manual_seed(0)
-    initial = agent.ActorCritic(init_std=0.5)        # the seed-0 network train() builds first
-    config = tiny(tmp_path, total_steps=64, init_std=0.5)
-    result = train.train(
-        config, recipe.Recipe(recipe.RecipeConfig(critic_warmup_iterations=1), config)
-    )
-    state = torch.load(result["checkpoint"], weights_only=True)["model"]
-    for name, value in initial.state_dict().items():
-        if name.startswith("actor") or name == "log_std":
-            assert torch.equal(state[name], value), name
-    assert not torch.equal(state["critic.0.weight"], initial.state_dict()["critic.0.weight"])
-
-
-def test_projection_actions_match_the_projection_controller():
+def test_teacher_actions_match_the_projection_controller():
     rng = np.random.default_rng(3)
     env = rock.RockEnv(terrain="flat", coast_steps=0)
     try:
@@ -84,14 +69,14 @@ def test_projection_actions_match_the_projection_controller():
     )
 
 
-def test_imitation_weight_falls_linearly_to_its_end_fraction():
-    config = recipe.RecipeConfig(imitation_coef=2.0, imitation_end=0.2)
-    # 11 iterations: 2.0 at the first, 2.0 * 0.2 = 0.4 at the last, 2.0 * (1 - 0.8 * 0.5) = 1.2
-    # half way
-    assert [round(recipe.imitation_weight(config, k, 11), 9) for k in (0, 5, 10)] == [2.0, 1.2, 0.4]
-    # default end: constant
-    assert recipe.imitation_weight(recipe.RecipeConfig(imitation_coef=1.5), 7, 11) == 1.5
-    assert recipe.imitation_weight(config, 0, 1) == 2.0  # one iteration
+def test_the_imitation_once_begun_goes_on_when_the_run_is_extended():
+    config = recipe.RecipeConfig(imitation_coef=1.5, imitation_start=0.5)
+    # 11 iterations: it begins at iteration 5 (progress 0.5); extended to 21, progress 5 / 20 =
+    # 0.25 is before the start, but a begun imitation (started) stays on
+    assert recipe.imitation_weight(config, 5, 11) == 1.5
+    assert recipe.imitation_weight(config, 5, 21) == 0.0
+    assert recipe.imitation_weight(config, 5, 21, started=True) == 1.5
+    assert recipe.imitation_weight(recipe.RecipeConfig(imitation_coef=2.0), 0, 1) == 2.0
 
 
 def test_the_stick_weights_the_imitation_from_the_commands_length():
@@ -115,65 +100,14 @@ def test_at_full_stick_with_imitation_full_stick_0_the_loss_is_ppos_alone():
     for full_stick in (0.0, 1.0):
         config = recipe.RecipeConfig(imitation_coef=2.0, imitation_full_stick=full_stick)
         extension = recipe.Recipe(config, train.TrainConfig(total_steps=1000))
-        loss[full_stick], _ = extension.minibatch_loss(ppo, mean, None, batch, 0, 10)
+        loss[full_stick] = extension.minibatch_loss(None, ppo, mean, batch, 0, 10)
     assert float(loss[0.0]) == 0.25                                       # PPO's loss, untouched
     assert float(loss[1.0]) == pytest.approx(0.25 + 2.0 * 1.0)            # + 2 x (0 - 1)^2
 
 
-def test_the_stall_gate_drops_the_teacher_only_where_the_shell_rests_and_it_asks_for_little():
-    obs = np.zeros((4, robot.OBS_SIZE), np.float32)
-    gyro = robot.OBS_INDEX["gyro_w_rad_s"]
-    obs[:, gyro] = np.array([0.0, 0.5, 3.0, 0.0]) * robot.OBS_SCALES[gyro]  # rad/s, scaled
-    teacher = np.array([0.03, 0.0, 0.0, -1.0])        # at rest / slow / rolling / from rest
-    # max(|w| / 1 rad/s, |a| / 0.5): 0.06, 0.5, 1 (clipped), 1 (clipped)
-    assert np.allclose(recipe.stall_gates(obs, teacher, 1.0), [0.06, 0.5, 1.0, 1.0])
-    assert np.all(recipe.stall_gates(obs, teacher, 0.0) == 1.0)       # the default: off
-    with pytest.raises(ValueError, match="stall_gate_rad_s"):
-        recipe.RecipeConfig(stall_gate_rad_s=-1.0)
-    with pytest.raises(ValueError, match="stall_kick=1.0 needs stall_gate_rad_s"):
-        recipe.RecipeConfig(stall_kick=1.0)                         # a kick nowhere
-    with pytest.raises(ValueError, match="stall_weight=10.0 needs stall_kick"):
-        recipe.RecipeConfig(stall_gate_rad_s=1.0, stall_weight=10.0)  # a weight on nothing
-
-
-def test_the_stall_gate_and_kick_spare_the_fast_gaits_copy_at_full_stick():
-    obs = torch.zeros(2, robot.OBS_SIZE)
-    obs[0, robot.OBS_INDEX["command_x"]] = 0.5                             # precise stick
-    obs[1, robot.OBS_INDEX["command_x"]] = 1.0                             # full stick
-    obs[:, robot.OBS_INDEX["cos_projection_angle"]] = 1.0                  # theta = 0 = q: the
-    obs[:, robot.OBS_INDEX["cos_motor_angle"]] = 1.0                       # teacher asks for 0
-    model = agent.ActorCritic(hidden=(8,))
-    config = recipe.RecipeConfig(imitation_coef=1.0, keep_fast_gait=True, stall_gate_rad_s=1.0)
-    extension = recipe.Recipe(config, train.TrainConfig(total_steps=1000))
-    extension.model = model
-    with torch.no_grad():
-        fast = model.mean(obs).clamp(-1, 1)
-    mean = torch.full((2, 1), 0.5)                        # the actor, 0.5 from the teacher's 0
-    loss, _ = extension.minibatch_loss(torch.tensor(0.0), mean, None, {"obs": obs}, 0, 10)
-    # the resting precise sample is gated (0.0 x ...); the full-stick one still targets the copy
-    assert float(loss) == pytest.approx(float((0.5 - fast[1, 0]) ** 2) / 2, rel=1e-5)
-    kicking = recipe.Recipe(recipe.RecipeConfig(imitation_coef=1.0, keep_fast_gait=True,
-                                                stall_gate_rad_s=1.0, stall_kick=1.0),
-                            train.TrainConfig(total_steps=1000))
-    kicking.model = model
-    loss, _ = kicking.minibatch_loss(torch.tensor(0.0), mean, None, {"obs": obs}, 0, 10)
-    # the resting precise sample (gate 0: at rest, the teacher asks for 0) now targets the kick
-    assert float(loss) == pytest.approx(((0.5 - 1.0) ** 2 + float((0.5 - fast[1, 0]) ** 2)) / 2,
-                                        rel=1e-5)
-    heavier = recipe.Recipe(recipe.RecipeConfig(imitation_coef=1.0, keep_fast_gait=True,
-                                                stall_gate_rad_s=1.0, stall_kick=1.0,
-                                                stall_weight=10.0),
-                            train.TrainConfig(total_steps=1000))
-    heavier.model = model
-    loss, _ = heavier.minibatch_loss(torch.tensor(0.0), mean, None, {"obs": obs}, 0, 10)
-    # the stalled sample counts 10 times; the full-stick one is not stalled's (gait 1): once
-    assert float(loss) == pytest.approx((10 * (0.5 - 1.0) ** 2
-                                         + float((0.5 - fast[1, 0]) ** 2)) / 2, rel=1e-5)
-
-
 def test_the_imitation_begins_at_imitation_start():
     config = recipe.RecipeConfig(imitation_coef=2.0, imitation_start=0.5)
-    # 11 iterations: progress 0, 0.4 before the start; 0.5, 1.0 from it on (imitation_end 1)
+    # 11 iterations: progress 0, 0.4 before the start; 0.5, 1.0 from it on
     assert [recipe.imitation_weight(config, k, 11) for k in (0, 4, 5, 10)] == [0, 0, 2.0, 2.0]
 
 
@@ -186,21 +120,24 @@ def test_keep_fast_gait_targets_the_frozen_actor_at_full_stick_the_controller_at
     obs[:, robot.OBS_INDEX["command_x"]] = torch.tensor([1.0, 0.5, 0.75])  # gait 1, 0, 0.5
     config = recipe.RecipeConfig(imitation_coef=1.0, keep_fast_gait=True)
     extension = recipe.Recipe(config, train.TrainConfig(total_steps=1000))
-    extension.warm_start(model, None, None, train.TrainConfig(total_steps=1000))
     fast = model.mean(obs).clamp(-1, 1).detach()                          # the copy's actions
     targets = torch.stack([fast[0, 0], torch.tensor(1.0), 0.5 * (1.0 + fast[2, 0])])
     loss = {}
     for k in range(3):
         mean = torch.zeros(1, 1)
-        loss[k], _ = extension.minibatch_loss(torch.tensor(0.0), mean, None,
-                                              {"obs": obs[k:k + 1]}, 0, 10)
+        loss[k] = extension.minibatch_loss(model, torch.tensor(0.0), mean,
+                                           {"obs": obs[k:k + 1]}, 0, 10)
         assert float(loss[k]) == pytest.approx(float(targets[k]) ** 2, rel=1e-5), k
         with torch.no_grad():                     # the live actor moves; the copy must not
             model.actor[0].bias += 1.0
     assert torch.equal(extension.fast.mean(obs).clamp(-1, 1), fast)
+    restored = recipe.Recipe(config, train.TrainConfig(total_steps=1000))    # a resume's
+    restored.load_state_dict(extension.state_dict(), agent.ActorCritic(hidden=(8,)))
+    assert restored.started_at == 0
+    assert torch.equal(restored.fast.mean(obs).clamp(-1, 1), fast)
 
 
-@pytest.mark.parametrize("field, value", [("imitation_end", 1.5), ("teacher_ramp_rad", -0.1),
+@pytest.mark.parametrize("field, value", [("teacher_ramp_rad", -0.1),
                                           ("warm_start_steps", -1), ("imitation_full_stick", 2),
                                           ("imitation_start", 0.95)])
 def test_bad_recipe_values_name_the_field_and_its_range(field, value):
@@ -217,7 +154,7 @@ def test_the_recipe_resumes_with_its_own_settings_and_refuses_others(tmp_path):
     first = train.train(config, recipe.Recipe(settings, config))
     assert torch.load(first["checkpoint"], weights_only=True)["extension"]["imitation_coef"] == 1.0
     longer = train.resume_config(first["checkpoint"], total_steps=128)
-    with pytest.raises(ValueError, match="other settings"):
+    with pytest.raises(ValueError, match="its extension settings are"):
         train.train(longer)                                   # plain PPO on a recipe's checkpoint
     resumed = train.train(longer, recipe.Recipe(settings, longer))
     assert resumed["steps"] >= 128
@@ -227,3 +164,68 @@ def test_a_warm_start_longer_than_the_run_is_refused():
     config = train.TrainConfig(total_steps=1000, num_envs=4, steps_per_env=16)
     with pytest.raises(ValueError, match="warm_start_steps = 5000 leaves no PPO iteration"):
         recipe.Recipe(recipe.RecipeConfig(warm_start_steps=5000), config)
+
+
+SHIPPED_FLAGS = ["--gaits", "--keep-fast-gait", "--imitation-coef", "6", "--imitation-start",
+                 "0.4", "--teacher-ramp-rad", "0.25"]
+TINY_FLAGS = ["--num-envs", "4", "--steps-per-env", "16", "--num-workers", "1", "--minibatches",
+              "2", "--epochs", "2", "--checkpoint-every", "1000"]
+LEARNING_STATE = ("model", "optimizer", "extension_state", "torch_rng", "numpy_rng", "lr",
+                  "iteration", "steps", "config", "extension", "early_digest")
+
+
+def same(a, b) -> bool:
+    """a and b equal to the bit: tensors, and dicts, lists and numbers of them."""
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and a.dtype == b.dtype and torch.equal(a, b)
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_signal_after_the_imitation_began_leaves_an_iterations_end_and_the_run_goes_on(
+        tmp_path, sig):
+    """The shipped command's flags on a tiny run (16 iterations, the imitation from iteration 6);
+    a real signal (SIGINT to the whole process group, as Ctrl-C sends it, workers included) once
+    iteration 8 has printed; the checkpoint it leaves against an uninterrupted run of the same seed
+    stopped after the same iteration, bit for bit; then --resume finishes it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    total = str(64 * 16)
+    argv = SHIPPED_FLAGS + TINY_FLAGS + ["--total-steps", total]
+    script = os.path.join(agent.HERE, "recipe.py")
+    process = subprocess.Popen([sys.executable, script, *argv, "--run-dir", str(tmp_path / "a")],
+                               stdout=subprocess.PIPE, text=True, start_new_session=True)
+    for line in process.stdout:
+        if line.startswith("it    8/"):
+            if sig == "SIGINT":
+                os.killpg(process.pid, signal.SIGINT)
+            else:
+                process.send_signal(signal.SIGTERM)
+            break
+    out = process.stdout.read()
+    assert process.wait(timeout=120) == 0 and f"{sig}: stopping" in out, out
+    left = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)
+    assert 8 <= left["iteration"] < 16 and left["extension_state"]["started_at"] == 6
+    config, settings = recipe.parse(argv + ["--run-dir", str(tmp_path / "b")])
+    straight = train.train(config, recipe.Recipe(settings, config), stop_after=left["iteration"])
+    expected = torch.load(straight["checkpoint"], weights_only=True)
+    for state in (left, expected):
+        state["config"].pop("run_dir")                # where a run writes is not its state
+    for key in LEARNING_STATE:
+        assert same(left[key], expected[key]), key
+    assert left["extension_state"]["fast_actor"] is not None
+    resumed = subprocess.run([sys.executable, script, "--resume", str(tmp_path / "a" /
+                              "checkpoint.pt"), "--total-steps", str(64 * 20)],
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    final = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)
+    assert final["steps"] == 64 * 20 and final["iteration"] == 20          # extended by 4
+    log = (tmp_path / "a" / "log.csv").read_text().splitlines()
+    assert [int(row.split(",")[0]) for row in log[1:]] == list(range(1, 21))

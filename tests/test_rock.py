@@ -3,7 +3,6 @@ import os
 import sys
 import warnings
 
-import configs  # noqa: F401  first: it pins the CPU kernels before numpy and torch load
 import gymnasium
 import numpy as np
 import pybullet as p
@@ -321,7 +320,7 @@ def test_waypoint_commands_point_at_the_target_and_move_on_when_reached():
         assert env.next_command_step is None  # no timed resampling as well
     finally:
         env.close()
-    with pytest.raises(ValueError, match="command_mode='circle'"):
+    with pytest.raises(ValueError, match="command_mode = 'circle' must be one of"):
         rock.RockEnv(command_mode="circle")
 
 

@@ -2,7 +2,7 @@
 
 The whole run takes about 25 minutes; the tests replay its first PPO iterations (seconds) and
 compare the weights with the digest the run recorded at that point where the CPU kernels are the
-ones it was trained with (configs.kernels), and its first iteration's figures with the shipped
+ones it was trained with (cpu.kernels), and its first iteration's figures with the shipped
 log's within a measured tolerance everywhere."""
 import csv
 import dataclasses
@@ -12,8 +12,7 @@ import shlex
 import pytest
 
 import agent
-import configs
-import checkpoints
+import cpu
 import recipe
 import train
 
@@ -38,14 +37,21 @@ def with_later_defaults(saved: dict, defaults) -> dict:
     return {**dataclasses.asdict(defaults), **saved}
 
 
+REMOVED_SETTINGS = {"imitation_end": 1.0, "critic_warmup_iterations": 0}
+"""Recipe settings deleted since the shipped policy was trained, at the values that made them no-ops
+(a constant imitation weight, no critic-only iterations): the shipped run trained without them."""
+
+
 def test_the_readme_command_is_the_shipped_policys_settings():
     config, recipe_config = recipe.parse(readme_training_command()[2:])
     state = agent.load_checkpoint(agent.SHIPPED_POLICY)
     where = {"run_dir": None}                     # where a run writes is not one of its settings
     assert {**dataclasses.asdict(config), **where} == {
         **with_later_defaults(state["config"], train.TrainConfig()), **where}
-    assert dataclasses.asdict(recipe_config) == with_later_defaults(state["extension"],
-                                                                    recipe.RecipeConfig())
+    saved = dict(state["extension"])
+    for name, value in REMOVED_SETTINGS.items():
+        assert saved.pop(name) == value, name
+    assert dataclasses.asdict(recipe_config) == with_later_defaults(saved, recipe.RecipeConfig())
     assert state["steps"] >= config.total_steps
 
 
@@ -53,7 +59,7 @@ REPLAY_TOLERANCE = {"velocity_along_m_s": 0.01, "explained_variance": 0.005}
 """Where the kernels differ from those the shipped run was trained with, the replay's first rollout
 may differ from the shipped log's by at most this much (the velocity along the command, m/s; the
 untrained critic's explained variance on it). Both come from the first rollout of the seeded
-initial network, before any update: under configs.SECOND_KERNELS they agreed to every printed
+initial network, before any update: under cpu.SECOND_KERNELS they agreed to every printed
 digit (-0.0366 m/s, 0.001412). The update's own figures do not carry over: the KL-adaptive
 learning rate steps on a comparison with the target that the last bits decide (iteration 1's rate
 ended at 2.0e-4 pinned, 2.25e-3 under the second kernels; its mean value loss 5.81 against 9.28);
@@ -67,7 +73,7 @@ def replay(tmp_path_factory):
     config, recipe_config = recipe.parse(readme_training_command()[2:] + ["--run-dir",
                                                                           str(run_dir)])
     result = train.train(config, recipe.Recipe(recipe_config, config),
-                         stop_after=checkpoints.EARLY_ITERATIONS)
+                         stop_after=agent.EARLY_ITERATIONS)
     rows = list(csv.DictReader(open(result["log"])))
     return agent.load_checkpoint(result["checkpoint"]), rows
 
@@ -80,7 +86,7 @@ def shipped_log() -> list:
 def test_the_replay_is_bit_for_bit_where_the_kernels_are_the_shipped_runs(replay):
     state, _ = replay
     shipped = agent.load_checkpoint(agent.SHIPPED_POLICY)
-    here, there = configs.kernels(), shipped.get("early_kernels")
+    here, there = cpu.kernels(), shipped.get("early_kernels")
     if here != there:
         pytest.skip(f"the shipped run was trained with the kernels {there}, these are {here}: "
                     "bit for bit holds only on the same (test_..._within_tolerance checks here)")
@@ -92,7 +98,7 @@ def test_the_replays_first_iteration_agrees_with_the_shipped_log_within_toleranc
     _, rows = replay
     mine, theirs = rows[0], shipped_log()[0]
     shown = ("velocity_along_m_s", "explained_variance", "lr", "value_loss")
-    print(f"replayed under {configs.kernels()}, then shipped:")
+    print(f"replayed under {cpu.kernels()}, then shipped:")
     for name, log in (("replay", rows), ("shipped", shipped_log())):
         for row in log[:2]:
             print(name, row["iteration"], {key: row[key] for key in shown})

@@ -2,7 +2,7 @@ import csv
 import math
 import os
 
-import configs  # first: it pins the CPU kernels before numpy and torch load
+import cpu
 import numpy as np
 import pytest
 import torch
@@ -225,7 +225,7 @@ def test_bad_settings_are_refused_before_any_work(field, value, message):
 
 
 def test_help_shows_each_field_docstring():
-    docs = configs.field_docs(train.TrainConfig)
+    docs = train.field_docs(train.TrainConfig)
     assert docs["gae_lambda"].startswith("GAE lambda")
     assert len(docs) == len(train.TrainConfig.__dataclass_fields__)
 

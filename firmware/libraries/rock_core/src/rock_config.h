@@ -2,7 +2,7 @@
 #pragma once
 #include <stdint.h>
 
-// Observation (paper Table 1): rock.OBS_SPEC, newest frame first.
+// Observation (paper Table 1): robot.OBS_SPEC, newest frame first.
 #define ROCK_OBS_FRAME 15
 #define ROCK_OBS_HISTORY 3
 #define ROCK_OBS_SIZE 45
@@ -38,7 +38,7 @@
 #define ROCK_SELFTEST_INPUTS {{-1, 81, 125, 109, 42, -46, -112, -126, -81, 1, 83, 125, 108, 40, -48, -113, -126, -80, 3, 84, 125, 107, 38, -50, -114, -125, -78, 5, 86, 126, 106, 36, -52, -115, -125, -76, 8, 88, 126, 104, 34, -54, -116, -124, -75}, {106, 85, -79, -114, 39, 125, 2, -126, -47, 109, 82, -82, -112, 43, 124, -2, -127, -43, 111, 79, -86, -109, 47, 124, -6, -127, -39, 113, 75, -89, -107, 51, 123, -11, -128, -34, 115, 72, -92, -105, 55, 122, -15, -128, -30}, {115, -105, -12, 114, -107, -9, 113, -108, -7, 112, -109, -5, 111, -110, -3, 110, -111, -1, 109, -112, 1, 108, -113, 3, 107, -114, 6, 106, -115, 8, 104, -116, 10, 103, -117, 12, 102, -118, 14, 101, -119, 16, 99, -120, 18}, {17, -60, 93, -118, 126, -124, 103, -74, 33, 8, -53, 87, -115, 125, -126, 107, -81, 41, 0, -45, 80, -110, 124, -127, 112, -87, 49, -9, -36, 73, -106, 122, -128, 115, -93, 57, -17, -28, 66, -101, 120, -128, 119, -99, 64}}
 #define ROCK_SELFTEST_OUTPUTS {6, -6, -9, -27}
 
-// Action and motor model (rock.RockParams), the projection controller.
+// Action and motor model (robot.RockParams), the projection controller.
 #define ROCK_ACTION_SCALE_RAD_S 21.0f
 #define ROCK_CONTROL_PERIOD_US 12000
 #define ROCK_VELOCITY_GAIN_V_PER_RAD_S 2.0f
@@ -46,12 +46,12 @@
 #define ROCK_PROJECTION_KP 20.0f
 #define ROCK_PROJECTION_KD 0.0f
 
-// The stick (rock.stick_command): centred below the dead zone, the command's length.
+// The stick (robot.stick_command): centred below the dead zone, the command's length.
 #define ROCK_STICK_DEAD_ZONE 0.1f
 #define ROCK_STICK_PRECISE 0.5f
 #define ROCK_STICK_FULL 1.0f
 
-// The jump (rock.JumpManeuver): aim, open-loop voltage for a time, coast.
+// The jump (robot.JumpManeuver): aim, open-loop voltage for a time, coast.
 #define ROCK_JUMP_VOLTS 15.0f
 #define ROCK_JUMP_SPIN_MS 360
 #define ROCK_JUMP_START_ANGLE_RAD 3.141592653589793f
