@@ -181,10 +181,11 @@ class Run:
     """A run's life in config.run_dir: its progress, checkpoint.pt and log.csv, resumed from
     config.resume if set, and the signals that stop it. Inside `with run:`, Ctrl-C or SIGTERM asks
     the run to stop when the iteration under way has ended (stop_signal), so the checkpoint it
-    leaves is always an iteration's end; a second one stops at once, the last checkpoint standing."""
+    leaves is always an iteration's end; a second one stops at once (the last checkpoint stands)."""
 
     def __init__(self, config, extension, model, optimizer):
-        self.config, self.extension, self.model, self.optimizer = config, extension, model, optimizer
+        self.config, self.extension = config, extension
+        self.model, self.optimizer = model, optimizer
         self.iteration, self.steps, self.elapsed_before, self.lr = 0, 0, 0.0, config.learning_rate
         self.early_digest = self.early_kernels = self.stop_signal = None
         if config.resume:

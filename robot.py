@@ -55,8 +55,8 @@ FIRMWARE_BUDGET_US = {
     "boot": 300_000,           # reset to setup(): ROM, bootloader, the Arduino core (est.)
 }
 """The firmware's timing budget (firmware/README.md, "Timing budget"), microseconds per call: the
-host-compiled sketch (sitl.py) advances its virtual time by these, and firmware_delay_s derives
-the simulator's action_delay_s from them."""
+host-compiled sketch (firmware.sitl) advances its virtual time by these, and firmware_delay_s
+derives the simulator's action_delay_s from them."""
 
 
 def firmware_delay_s(mode="projection", model_in="ram", budget=FIRMWARE_BUDGET_US) -> float:
@@ -147,7 +147,7 @@ class RockParams:
 
 @dataclass
 class TaskConfig:
-    """What the environment asks of the """
+    """What the environment asks of the robot."""
     terrain: str = "flat"
     """"flat" or "rough" (a height field of 0.1 m cells, random heights)."""
     randomize: bool = False

@@ -1,5 +1,5 @@
-"""The firmware in the loop: rock.ino itself, compiled on the host (sitl.py), drives the simulated
-robot round the 2 m x 3 m rectangle, the tape operator at the station sending real command
+"""The firmware in the loop: rock.ino itself, compiled on the host (firmware/sitl/), drives the
+simulated robot round the 2 m x 3 m rectangle, the tape operator at the station sending real command
 packets over the simulated radio; beside it the same lap in Python (examples/rectangle.py: the
 projection controller, or the int8 model in the host's TFLite Micro).
 

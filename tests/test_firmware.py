@@ -1,6 +1,6 @@
 """The firmware's own header (firmware/libraries/rock_core/src/rock_core.h), compiled with the
 host's g++, against
-rock.py and deploy.py: one definition of the observation, proven equal."""
+robot.py and deploy.py: one definition of the observation, proven equal."""
 import math
 import os
 import re

@@ -1,4 +1,5 @@
-"""firmware.py's own functions, which need no TensorFlow: they run without the deploy extra."""
+"""The firmware package's own functions (firmware/__init__.py), which need no TensorFlow: they run
+without the deploy extra; and agent.write_together, the one atomic write."""
 import re
 
 import pytest

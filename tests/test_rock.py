@@ -60,7 +60,8 @@ def test_projection_angle_unwraps_to_the_nearest_rotation():
 
 
 def test_observation_frame_scales_clips_and_orders():
-    frame = robot.observation_frame(0.5, (0.6, 0.8), [0, 0, 0, -1.0], (6.0, -30.0, 48.0), 0.3, 18.75)
+    frame = robot.observation_frame(0.5, (0.6, 0.8), [0, 0, 0, -1.0], (6.0, -30.0, 48.0), 0.3,
+                                    18.75)
     names = [name for name, _ in robot.OBS_SPEC]
     value = dict(zip(names, frame))
     assert len(frame) == 15 and robot.OBS_SIZE == 45
@@ -441,7 +442,8 @@ def test_firmware_loop_applies_the_voltage_late_and_once_per_step():
 
 
 @pytest.mark.parametrize("make, message", [
-    (lambda: robot.ProjectionController(kp_rad_s_per_rad=float("nan")), r"ProjectionController\.kp"),
+    (lambda: robot.ProjectionController(kp_rad_s_per_rad=float("nan")),
+     r"ProjectionController\.kp"),
     (lambda: robot.ProjectionController(dt_s=0.0), r"ProjectionController\.dt"),
     (lambda: robot.TaskConfig(command_period_s=(5.0, 3.0)), "command_period_s"),
     (lambda: robot.TaskConfig(terrain_height_m=(0.03, -0.01)), "terrain_height_m"),

@@ -72,7 +72,8 @@ ax.add_patch(plt.Rectangle((1.5 * controller[0], 0.1), 0.1, 0.8 * controller[1] 
                            color="tab:green", alpha=0.2, label="the target: 1.5 x faster, 0.8 x "
                            "the cross-track"))
 speeds, errors = np.array(list(levers.values())).T
-ax.scatter(speeds, errors, color="tab:blue", label="a lever, one training seed (PPO before its fixes)")
+ax.scatter(speeds, errors, color="tab:blue",
+           label="a lever, one training seed (PPO before its fixes)")
 for name, offset in labelled.items():
     ax.annotate(name, levers[name], fontsize=7, xytext=offset, textcoords="offset points")
 ppo = np.array(plain_ppo_seeds)
