@@ -22,6 +22,7 @@ length, and one that has begun goes on.
 from dataclasses import asdict, dataclass
 import argparse
 import copy
+import sys
 
 if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
     import cpu; cpu.pin()  # noqa: E702
@@ -216,4 +217,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    print(main())
+    result = main()
+    print(result)
+    sys.exit(train.exit_status(result))

@@ -14,6 +14,8 @@ import argparse
 import ast
 import inspect
 import math
+import signal
+import sys
 import time
 
 if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
@@ -354,6 +356,12 @@ def train(config: TrainConfig, extension: Extension | None = None, stop_after: i
             "stopped_by": run.stop_signal}
 
 
+def exit_status(result: dict) -> int:
+    """A script's exit status for train()'s result: 0 for a finished run, 128 + the signal's number
+    for a stopped one (as a shell reports it), so that `python train.py && ...` does not go on."""
+    return 128 + signal.Signals[result["stopped_by"]] if result["stopped_by"] else 0
+
+
 def fields_of(cls) -> list:
     return [f.name for f in fields(cls)]
 
@@ -406,6 +414,8 @@ if __name__ == "__main__":
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_config_flags(parser, TrainConfig)
     try:
-        print(train(config_from_args(vars(parser.parse_args()))))
+        result = train(config_from_args(vars(parser.parse_args())))
     except ValueError as error:
         parser.error(str(error))
+    print(result)
+    sys.exit(exit_status(result))

@@ -96,7 +96,7 @@ def test_smoke_gaits(tmp_path):
     names = [(p["name"], p["stick"]) for p in result["points"]]
     assert names == [("policy", 0.5), ("policy", 1.0), ("projection", 1.0)]
     assert os.path.exists(result["plot"]) and result["table"].count("\n| ") == 3
-    with pytest.raises(ValueError, match="stick 0.3"):
+    with pytest.raises(ValueError, match=r"stick=0.3 must be in \[0.5, 1.0\]"):
         gaits.run(agent.SHIPPED_POLICY, sticks=(0.3,))
 
 

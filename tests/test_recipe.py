@@ -210,7 +210,7 @@ def test_a_signal_after_the_imitation_began_leaves_an_iterations_end_and_the_run
                 process.send_signal(signal.SIGTERM)
             break
     out = process.stdout.read()
-    assert process.wait(timeout=120) == 0 and f"{sig}: stopping" in out, out
+    assert process.wait(timeout=120) == 128 + getattr(signal, sig) and f"{sig}: stopping" in out
     left = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)
     assert 8 <= left["iteration"] < 16 and left["extension_state"]["started_at"] == 6
     config, settings = recipe.parse(argv + ["--run-dir", str(tmp_path / "b")])
@@ -224,7 +224,7 @@ def test_a_signal_after_the_imitation_began_leaves_an_iterations_end_and_the_run
     resumed = subprocess.run([sys.executable, script, "--resume", str(tmp_path / "a" /
                               "checkpoint.pt"), "--total-steps", str(64 * 20)],
                              capture_output=True, text=True, timeout=300)
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert resumed.returncode == 0, resumed.stderr[-2000:]             # finished: status 0
     final = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)
     assert final["steps"] == 64 * 20 and final["iteration"] == 20          # extended by 4
     log = (tmp_path / "a" / "log.csv").read_text().splitlines()

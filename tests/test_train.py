@@ -269,7 +269,7 @@ def test_sigterm_saves_a_checkpoint_like_ctrl_c(tmp_path):
     time.sleep(1.0)
     process.send_signal(signal.SIGTERM)
     out, _ = process.communicate(timeout=120)
-    assert process.returncode != 0 and "interrupted: checkpoint at iteration" in out
+    assert process.returncode == 128 + signal.SIGTERM and "stopped: checkpoint at iteration" in out
     state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     rows = list(csv.DictReader(open(run_dir / "log.csv")))
     assert state["iteration"] >= 1 and len(rows) == state["iteration"]
