@@ -3,13 +3,8 @@ checkpoints: saved, loaded safely, resumed and shipped.
 
     python -c "import agent, rock; print(agent.load_policy()(rock.RockEnv().reset(seed=0)[0]))"
 
-A checkpoint (train.py writes one) is a dict of plain tensors and numbers, loaded with torch's
-weights_only, so a file can never run code. It carries what rebuilds its network (nanoGPT's
-model_args: layer sizes, activation) and the observation definition it was trained on, so that a
-policy for another observation layout is refused instead of driving the robot with shuffled
-inputs. A training checkpoint also holds the optimiser, both random-number states, the run's
-settings and progress, and the extension's learning state (recipe.py's frozen fast gait), all that
-the next update reads; a shipped policy (ship) is the policy part alone.
+A checkpoint is a dict of plain tensors and numbers loaded with weights_only (it cannot run code),
+with what rebuilds its network (nanoGPT's model_args) and its observation layout, checked on load.
 """
 from dataclasses import asdict
 import csv
@@ -47,8 +42,7 @@ def hidden_sizes(text: str) -> tuple:
 
 
 class ActorCritic(nn.Module):
-    """Actor and critic MLPs; a state-independent log-std. The actor's mean, clipped to [-1, 1], is
-    the policy."""
+    """Actor and critic MLPs, a state-independent log-std; the clipped actor mean is the policy."""
 
     def __init__(self, obs_size=robot.OBS_SIZE, hidden=(512, 256, 128), activation="relu",
                  init_std=1.0):
@@ -60,7 +54,6 @@ class ActorCritic(nn.Module):
                 layers += [nn.Linear(size, width), ACTIVATIONS[activation]()]
                 size = width
             return nn.Sequential(*layers, nn.Linear(size, 1))
-
         self.actor, self.critic = mlp(obs_size), mlp(obs_size)
         self.log_std = nn.Parameter(torch.full((1,), math.log(init_std)))
         self.hidden, self.activation = tuple(hidden), activation
@@ -111,13 +104,11 @@ def weights_digest(model: nn.Module) -> str:
 def network_record(model: ActorCritic) -> dict:
     """What rebuilds the network and checks its inputs (nanoGPT's model_args)."""
     return {"hidden": model.hidden, "activation": model.activation,
-            "obs_spec": [list(item) for item in robot.OBS_SPEC],
-            "obs_history": robot.OBS_HISTORY}
+            "obs_spec": [list(item) for item in robot.OBS_SPEC], "obs_history": robot.OBS_HISTORY}
 
 
 def load_checkpoint(path) -> dict:
-    """A checkpoint or shipped policy, loaded without running code (weights_only); ValueError naming
-    the file for anything that is not one of ours."""
+    """A checkpoint or shipped policy, loaded without running code; else ValueError naming it."""
     try:
         state = torch.load(path, weights_only=True, map_location="cpu")
     except FileNotFoundError:
@@ -142,8 +133,7 @@ def load_checkpoint(path) -> dict:
 
 
 def load_policy(path=SHIPPED_POLICY) -> PolicyController:
-    """A controller from a checkpoint or shipped policy; the network is rebuilt from what it
-    stores."""
+    """A controller from a checkpoint or shipped policy, its network rebuilt from what it stores."""
     state = load_checkpoint(path)
     model = ActorCritic(hidden=tuple(state["hidden"]), activation=state["activation"])
     model.load_state_dict(state["model"])
@@ -151,9 +141,7 @@ def load_policy(path=SHIPPED_POLICY) -> PolicyController:
 
 
 def ship(checkpoint, path=SHIPPED_POLICY) -> str:
-    """The policy part of a checkpoint (weights, shapes, observation definition, settings), without
-    the optimiser and RNG state: what policies/ holds and load_policy reads; beside it the run's
-    log.csv as NAME_log.csv, the two written together (write_together)."""
+    """Writes a checkpoint's policy part (load_policy's input) and its log.csv as NAME_log.csv."""
     state = load_checkpoint(checkpoint)
     log = os.path.join(os.path.dirname(os.path.abspath(checkpoint)), "log.csv")
     log_bytes = open(log, "rb").read()                    # no log, no ship: FileNotFoundError
@@ -166,22 +154,17 @@ def ship(checkpoint, path=SHIPPED_POLICY) -> str:
 
 
 EARLY_ITERATIONS = 2
-"""The weights after this many iterations are digested into the checkpoint, with the kernels that
-computed them (cpu.kernels): a test replays them to show that a run's command still trains what it
-trained, bit for bit where the kernels are the same."""
+"""Iterations after which the weights' digest and cpu.kernels() are kept, for a replay test."""
 LOG_COLUMNS = ["iteration", "steps", "steps_per_s", "sim_steps_per_s", "mean_return",
                "velocity_along_m_s", "policy_loss", "value_loss", "entropy", "kl", "clip_fraction",
                "explained_variance", "lr", "std", "elapsed_s"]
-"""The log's columns, one row per iteration: kl is the mean KL divergence of each minibatch's
-updated policy from the rollout's, clip_fraction the share of samples whose probability ratio left
-[1 - clip, 1 + clip], explained_variance how much of the returns' variance the critic predicted
-before the update."""
+"""One row per iteration. kl: mean KL of each minibatch's updated policy from the rollout's;
+clip_fraction: share of ratios outside [1 - clip, 1 + clip]; explained_variance: train.py's."""
 
 class Run:
-    """A run's life in config.run_dir: its progress, checkpoint.pt and log.csv, resumed from
-    config.resume if set, and the signals that stop it. Inside `with run:`, Ctrl-C or SIGTERM asks
-    the run to stop when the iteration under way has ended (stop_signal), so the checkpoint it
-    leaves is always an iteration's end; a second one stops at once (the last checkpoint stands)."""
+    """A run's progress, checkpoint.pt and log.csv in config.run_dir (resumed if config.resume). In
+    `with run:`, Ctrl-C or SIGTERM stops it after the iteration under way, so its checkpoint is
+    always an iteration's end, never mid-update; a second signal stops it at once."""
 
     def __init__(self, config, extension, model, optimizer):
         self.config, self.extension = config, extension
@@ -241,12 +224,11 @@ class Run:
 
     def save(self):
         self.log_file.flush()
-        save_checkpoint(self.checkpoint, self.model, self.optimizer,
-                              config=asdict(self.config), extension=self.extension.settings(),
-                              extension_state=self.extension.state_dict(),
-                              iteration=self.iteration, steps=self.steps, lr=self.lr,
-                              elapsed_s=self.elapsed_s(), early_digest=self.early_digest,
-                              early_kernels=self.early_kernels)
+        save_checkpoint(self.checkpoint, self.model, self.optimizer, config=asdict(self.config),
+                        extension=self.extension.settings(),
+                        extension_state=self.extension.state_dict(), iteration=self.iteration,
+                        steps=self.steps, lr=self.lr, elapsed_s=self.elapsed_s(),
+                        early_digest=self.early_digest, early_kernels=self.early_kernels)
 
     def __exit__(self, kind, error, traceback):
         for sig, handler in self.previous.items():
@@ -256,8 +238,7 @@ class Run:
 
 
 def save_checkpoint(path, model, optimizer, **record):
-    """A training checkpoint: weights, optimiser, what rebuilds the network, both random-number
-    states and record (settings, progress, the extension's state); written atomically."""
+    """Writes a training checkpoint: network, optimiser, both RNG states and record, atomically."""
     state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), **record,
              **network_record(model), "torch_rng": torch.get_rng_state(),
              "numpy_rng": numpy_rng_state()}
@@ -282,8 +263,7 @@ def seed_all(seed: int):
 
 
 def numpy_rng_state(saved=None):
-    """numpy's global RNG state as plain tensors and numbers (what weights_only loading accepts), or
-    back from them."""
+    """numpy's global RNG state as tensors and numbers weights_only can load, or back from them."""
     if saved is None:
         name, keys, position, has_gauss, gauss = np.random.get_state()
         return {"name": name, "keys": torch.as_tensor(keys.astype(np.int64)),
@@ -293,9 +273,7 @@ def numpy_rng_state(saved=None):
 
 
 def check_resume(path, given: dict, fields, extension: dict | None = None) -> dict:
-    """The training checkpoint at path, checked for resuming: ValueError if it is a shipped policy,
-    was written with settings that fields (TrainConfig's) no longer has, or a given setting
-    (resume and total_steps excepted) or extension setting differs from its own."""
+    """The training checkpoint at path; ValueError if shipped, outdated or given settings differ."""
     state = load_checkpoint(path)
     if "optimizer" not in state:
         raise ValueError(f"{path}: a shipped policy, not a training checkpoint (no optimiser "
@@ -316,9 +294,7 @@ def check_resume(path, given: dict, fields, extension: dict | None = None) -> di
 
 
 def write_together(contents: dict) -> list:
-    """Writes {path: text or bytes} as one unit, the library's one atomic write: every file goes to
-    a temporary beside it first, and only when all are written are they renamed into place (a
-    crash or a failure leaves the old set, never half a file)."""
+    """Writes {path: text or bytes} atomically: to temporaries, then renamed (never half a file)."""
     temporary = []
     try:
         for path, data in contents.items():

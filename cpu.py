@@ -3,15 +3,10 @@
     import cpu; cpu.pin()          # first, before numpy and torch load (scripts, notebooks, tests)
     python cpu.py -m pytest        # the tests on the kernels of a CPU without AVX2 (SECOND_KERNELS)
 
-A kernel's last bits depend on the instruction set it was compiled for, and a chaotic rollout
-amplifies them, so a run replays bit for bit only on machines that run the same kernels. pin()
-holds each library to its AVX2 kernels on an x86_64 CPU with AVX2 (an AVX-512 machine then computes
-what an AVX2 one does): MKL's matrix products (MKL_CBWR), ATen's vector kernels
-(ATEN_CPU_CAPABILITY), oneDNN's (ONEDNN_MAX_CPU_ISA) and numpy's dispatch
-(NPY_DISABLE_CPU_FEATURES); and it lets idle OpenMP threads sleep instead of spinning against the
-simulation workers (OMP_WAIT_POLICY=PASSIVE). Environment variables are read when numpy and torch
-load, so pin() must run before either. Without it everything works the same, but for the bit-for-
-bit replay and the sleeping threads (docs/RESULTS.md, "What replays bit for bit").
+A chaotic rollout amplifies a kernel's last bits, which depend on its instruction set, so a run
+replays bit for bit only on the same kernels. On an x86_64 CPU with AVX2 (or AVX-512), pin() holds
+MKL, ATen, oneDNN and numpy to their AVX2 kernels and lets idle OpenMP threads sleep instead of
+spinning; it must run before numpy and torch load (docs/RESULTS.md, "What replays bit for bit").
 """
 import os
 import platform
@@ -23,9 +18,7 @@ SECOND_KERNELS = {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "default",
                   "ONEDNN_MAX_CPU_ISA": "SSE41", "NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4"}
 """The kernels of a CPU without AVX2 (SSE2 to SSE4.2): .ci/run runs the tests on them again."""
 THREADS = {"rollout": 1, "update": 2, "one observation": 1}
-"""torch's intra-op threads by what runs: while the simulation workers step (small batches: a
-second thread only spins against them), for an update (the workers wait: both cores), for one
-observation (a controller's call)."""
+"""torch's threads: one while the workers step (a second only spins), both cores for an update."""
 
 
 def has_avx2() -> bool:
@@ -37,9 +30,7 @@ def has_avx2() -> bool:
 
 
 def pin():
-    """Sets the kernel variables (a variable already set is left alone: .ci/run sets others, and
-    ROCK_KERNELS=native leaves every library to pick its own, as examples/kernels.py measures);
-    RuntimeError if numpy or torch has loaded first without them."""
+    """Sets unset kernel variables (none if ROCK_KERNELS=native); RuntimeError after numpy/torch."""
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     if os.environ.get("ROCK_KERNELS") == "native":
         return
@@ -56,8 +47,7 @@ def pin():
 
 
 def kernels() -> dict:
-    """What decides the last bits of a run's numbers here: the machine, the torch and numpy
-    versions and the instruction sets their kernels run (recorded with a run's digest)."""
+    """The machine, versions and kernels that decide a run's last bits (kept with its digest)."""
     import numpy
     import torch
     return {"machine": platform.machine(), "torch": str(torch.__version__),
@@ -75,5 +65,4 @@ def set_threads(role: str) -> int:
 
 if __name__ == "__main__":       # python cpu.py ARGS: python ARGS under SECOND_KERNELS
     import subprocess
-    sys.exit(subprocess.call([sys.executable, *sys.argv[1:]], env={**os.environ,
-                                                                  **SECOND_KERNELS}))
+    sys.exit(subprocess.call([sys.executable, *sys.argv[1:]], env={**os.environ, **SECOND_KERNELS}))

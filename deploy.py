@@ -4,12 +4,9 @@ and write the firmware's model array and config.
     python deploy.py policies/rock_policy.pt          # into runs/deploy/ (the repository untouched)
     python deploy.py policies/rock_policy.pt --ship          # into policies/ and firmware/
 
-The model is the actor alone, rebuilt in TensorFlow with the trained weights, with the clip to [-1,
-1] that the float policy applies. Its input is the 45 observation values, quantised with one scale
-(they all lie in [-1, 1], paper section II-B-2); its output is the action. Everything the firmware
-needs from the model (quantisation parameters, ops, arena size) is read from the model and
-generated, never copied by hand. TensorFlow is imported only where a model is converted; both
-packages come with the deploy extra (pip install -e ".[deploy]", Linux x86_64).
+The model is the actor with its clip to [-1, 1]; its 45 inputs share one int8 scale (all lie in
+[-1, 1], paper section II-B-2). What the firmware needs from it (quantisation, ops, arena) is read
+from the model, never copied by hand. TensorFlow (the deploy extra) loads only to convert.
 """
 import argparse
 import importlib.util
@@ -39,10 +36,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 SHIPPED_MODEL = os.path.join(HERE, "policies", "rock_policy_int8.tflite")
 FIRMWARE_DIR = os.path.join(HERE, "firmware")
 MAX_ERROR = {"mean_abs_error": 0.01, "max_abs_error": 0.06, "input_step_max_error": 0.05}
-"""Bounds a model must meet on held-out observations before it is written (actions in [-1, 1]).
-The largest error sits where the policy is steepest, and the int8 input step alone makes part of
-it (input_step_error): a policy steeper than these bounds allow needs retraining, not another
-weight scheme (docs/RESULTS.md, int8)."""
+"""Bounds on held-out observations that a model must meet to be written (actions in [-1, 1])."""
 
 
 def _tflm():
@@ -71,11 +65,10 @@ def rollout_observations(controller, episodes=4, seed=20_000,
 
 
 def equalize(weights, biases, calibration_obs, alpha=0.5):
-    """Cross-layer equalisation for ReLU MLPs (after Nagel et al. 2019, "Data-free
-    quantization"): scale each hidden neuron's incoming weights and bias by 1/s and its outgoing
-    weights by s. relu(x / s) = relu(x) / s for s > 0, so the function is unchanged; with
-    s = (r / r_max)^alpha, where r is the neuron's largest activation on calibration_obs,
-    small-range neurons use more of the one int8 scale their layer shares."""
+    """Cross-layer equalisation for ReLU MLPs (after Nagel et al. 2019, "Data-free quantization"):
+    scale each hidden neuron's incoming weights and bias by 1/s and its outgoing weights by s, exact
+    as relu(x / s) = relu(x) / s for s > 0. With s = (r / r_max)^alpha, r the neuron's largest
+    activation on calibration_obs, small-range neurons use more of their layer's one int8 scale."""
     weights, biases = [w.copy() for w in weights], [b.copy() for b in biases]  # w: (in, out)
     x = calibration_obs
     for k in range(len(weights) - 1):
@@ -112,9 +105,8 @@ def _tf_actor(model: agent.ActorCritic, calibration_obs=None, alpha=0.0):
 
 
 def export_int8(policy, calibration_obs, path=None, per_channel=True, equalize_alpha=0.5) -> bytes:
-    """A full-integer model (int8 input, output and weights) calibrated on calibration_obs
-    (N, 45); the hidden layers are first equalised (equalize(), exact in float) unless
-    equalize_alpha is 0."""
+    """A full-integer model (int8 input, output and weights) calibrated on calibration_obs (N, 45),
+    its hidden layers first equalised (equalize(), exact in float) unless equalize_alpha is 0."""
     model = policy.model if isinstance(policy, agent.PolicyController) else policy
     if model.actor[0].in_features != robot.OBS_SIZE:
         raise ValueError(f"the policy takes {model.actor[0].in_features} observation values; "
@@ -128,8 +120,7 @@ def export_int8(policy, calibration_obs, path=None, per_channel=True, equalize_a
     converter.target_spec.supported_ops = [tf.lite.OpsSet.TFLITE_BUILTINS_INT8]
     converter.inference_input_type = tf.int8
     converter.inference_output_type = tf.int8
-    # the converter's switch for per-tensor
-    converter._experimental_disable_per_channel = not per_channel
+    converter._experimental_disable_per_channel = not per_channel  # the per-tensor switch
     model_bytes = converter.convert()
     if path:
         with open(path, "wb") as f:
@@ -138,8 +129,7 @@ def export_int8(policy, calibration_obs, path=None, per_channel=True, equalize_a
 
 
 def check_observations(obs, name="obs", minimum=10) -> np.ndarray:
-    """obs as float32 (N >= minimum, OBS_SIZE), every value finite and in [-1, 1], or ValueError
-    naming the first bad row."""
+    """obs as float32 (N >= minimum, OBS_SIZE) in [-1, 1], or ValueError on the first bad row."""
     obs = np.asarray(obs, dtype=np.float32)
     if obs.ndim != 2 or obs.shape[1] != robot.OBS_SIZE or len(obs) < minimum:
         raise ValueError(f"{name} has shape {obs.shape}; it must be (N >= {minimum}, "
@@ -164,16 +154,14 @@ def model_ops(model_bytes) -> list:
 
 
 def quantize(obs, scale, zero_point) -> np.ndarray:
-    """float -> int8 as the firmware does it: round half away from zero (C roundf), add zero
-    point, clamp."""
+    """float -> int8 as the firmware does: C roundf (half away from zero), add zero point, clamp."""
     scaled = np.asarray(obs, dtype=np.float32) / np.float32(scale)
     rounded = np.sign(scaled) * np.floor(np.abs(scaled) + 0.5)
     return np.clip(rounded + zero_point, -128, 127).astype(np.int8)
 
 
 class Int8Policy:
-    """The .tflite run by the TFLite Micro runtime (the microcontroller's kernels) as a
-    controller."""
+    """A .tflite run as a controller by the TFLite Micro runtime (the microcontroller's kernels)."""
 
     def __init__(self, model, arena_size=None):
         is_path = isinstance(model, (str, os.PathLike))
@@ -218,9 +206,8 @@ def action_errors(policy, int8: Int8Policy, obs) -> dict:
 
 
 def input_step_error(policy, int8: Int8Policy, obs) -> float:
-    """Largest change of the float policy's action when only its input is quantised to the
-    model's int8 input: the part of the int8 error that no weight scheme can remove (a steep policy
-    fails here, not in the weights)."""
+    """Largest change of the float policy's action when only its input is quantised to the model's
+    int8 input: the error no weight scheme removes (a policy too steep here needs retraining)."""
     obs = np.asarray(obs, np.float32)
     zero = int8.input_zero_point
     stepped = (quantize(obs, int8.input_scale, zero).astype(np.float32) - zero) * int8.input_scale
@@ -228,9 +215,8 @@ def input_step_error(policy, int8: Int8Policy, obs) -> float:
 
 
 def arena_bytes(model_bytes) -> int:
-    """The tensor arena (bytes) TFLM on this host uses for one inference of the model (given a
-    large arena): its RecordingMicroAllocator's total, which it prints on the C stderr (captured
-    here through a temporary file)."""
+    """The tensor arena (bytes) TFLM on this host uses for one inference (given a large arena): its
+    RecordingMicroAllocator's total, printed on the C stderr, read through a temporary file."""
     int8 = Int8Policy(model_bytes, arena_size=1 << 20)
     int8.invoke(np.zeros(robot.OBS_SIZE, np.int8))
     sys.stderr.flush()
@@ -283,7 +269,7 @@ def write_firmware(model_bytes, out_dir=FIRMWARE_DIR, source="(bytes)",
 VARIANTS = {"per-tensor": (False, 0.0), "per-channel": (True, 0.0),
             "per-channel, equalised": (True, 0.5)}   # name -> (per_channel, equalize_alpha)
 SHIPPED_VARIANT = "per-channel, equalised"
-"""What main ships: the one variant within the first max bound, 0.05, on every policy compared."""
+"""What main ships: the most accurate variant on the policies compared (docs/RESULTS.md)."""
 
 
 def compare_variants(policy, calibration_obs, held_out_obs, variants=VARIANTS) -> dict:
@@ -302,9 +288,8 @@ def compare_variants(policy, calibration_obs, held_out_obs, variants=VARIANTS) -
 
 def main(checkpoint, station_mac="FF:FF:FF:FF:FF:FF", robot_mac=None, out_dir="runs/deploy",
          ship=False) -> dict:
-    """Export, check against MAX_ERROR on held-out observations, then write the model, the model
-    array and the config together (and, with robot_mac, rock_secrets.h): under out_dir, or (ship)
-    into policies/ and firmware/."""
+    """Export, check against MAX_ERROR on held-out observations, then write the model, its array and
+    the config (with robot_mac, rock_secrets.h too) together: in out_dir, or (ship) in the repo."""
     firmware.parse_mac(station_mac)                      # every input checked before any work
     if robot_mac is not None:
         firmware.parse_mac(robot_mac, "robot_mac")
@@ -345,9 +330,8 @@ if __name__ == "__main__":
     cli.add_argument("station_mac", nargs="?", default="FF:FF:FF:FF:FF:FF",
                      help="the station's MAC address, like 24:6F:28:AA:BB:CC (the firmware refuses "
                           "the broadcast address FF:FF:FF:FF:FF:FF at boot)")
-    cli.add_argument("--robot-mac", default=None,
-                     help="the robot's MAC (it prints it at boot): writes rock_secrets.h with the "
-                          "pairing keys, kept across runs and out of git")
+    cli.add_argument("--robot-mac", default=None, help="the robot's MAC (it prints it at boot): "
+                     "writes rock_secrets.h with the pairing keys, kept across runs and out of git")
     cli.add_argument("--out-dir", default="runs/deploy", help="where to write unless --ship")
     cli.add_argument("--ship", action="store_true", help="write policies/, firmware/ in the repo")
     args = cli.parse_args()

@@ -2,11 +2,9 @@
 
     python -c "import parallel; print(parallel.VecRock([({}, 0), ({}, 1)], 2).observations())"
 
-Each worker process holds its share of the robots and steps them in turn (one pipe message a step
-for all of them, not one per robot: a process per robot, as gymnasium's AsyncVectorEnv does, is
-slower on two cores, see examples/benchmark.py). A finished robot is reset at once, and the
-observation it ended on is returned beside the new one, so that a cut-off episode can be
-bootstrapped from the state it was cut off in.
+Each worker process steps its share of the robots in turn, one pipe message a step (a process per
+robot, as in gymnasium's AsyncVectorEnv, is slower: examples/benchmark.py). A finished robot is
+reset at once and its last observation returned beside the new one, to bootstrap a cut-off episode.
 """
 import multiprocessing as mp
 import signal
@@ -64,8 +62,7 @@ def _worker(conn, env_specs):
 
 
 class VecRock:
-    """Robots in num_workers processes, robot i built as RockEnv(**specs[i][0]) and first reset
-    with seed specs[i][1]; step(actions) -> a Step."""
+    """Robots in num_workers processes: robot i is RockEnv(**specs[i][0]), seeded specs[i][1]."""
 
     def __init__(self, specs, num_workers: int):
         if not 1 <= num_workers <= len(specs):
@@ -77,15 +74,13 @@ class VecRock:
         main = sys.modules["__main__"]
         hidden = {k: main.__dict__.pop(k) for k in ("__file__", "__spec__") if k in main.__dict__}
         main.__spec__ = None
-        # Ctrl-C in a terminal reaches every process of its group: a worker still starting would
-        # die of it, so SIGINT stays blocked until the worker ignores it.
+        # a terminal's Ctrl-C reaches a starting worker too: block SIGINT until it ignores it
         blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGINT])
         try:        # the workers need nothing of __main__: a script of notebook cells with no
             for share in self.shares:       # `if __name__ == "__main__"` is not run again in each
                 parent, child = context.Pipe()
-                process = context.Process(
-                    target=_worker, args=(child, [specs[i] for i in share]),
-                    daemon=True)
+                process = context.Process(target=_worker, args=(child, [specs[i] for i in share]),
+                                          daemon=True)
                 process.start()
                 self.pipes.append(parent)
                 self.processes.append(process)

@@ -3,21 +3,13 @@
     python recipe.py --warm-start-steps 200000 --imitation-coef 1 --run-dir runs/teacher
     python recipe.py --help              # the recipe's settings, then train.py's
 
-Read it as a diff against train.py, which it reaches only through train.Extension:
-  * warm_start: the robots are driven by the teacher (plus action noise) for warm_start_steps, and
-    the actor is fitted to the teacher's clean actions (behaviour cloning) before PPO starts;
-  * minibatch_loss: + imitation_coef x mean (w(s) (clip(actor mean) - teacher action)^2) on the
-    rollout's own states (behaviour-regularised PPO, as DAPG does with demonstrations), from the
-    fraction imitation_start of the iterations on; w(s), from each sample's command length (the
-    stick), is 1 unless imitation_full_stick < 1 (stick_weights); with keep_fast_gait, full
-    stick's teacher is a frozen copy of the actor taken when the imitation begins (the two gaits,
-    docs/concepts/the_stick.md).
-The teacher is robot.projection_law with its jump from +1 to -1 at an angle error of +-pi made a
-ramp teacher_ramp_rad wide: a network that imitates the jump grows a slope so steep that the int8
-input step alone moves its action by 0.09 (docs/DESIGN.md). A resumed run gets the frozen copy and
-the iteration the imitation began at back from the checkpoint (state_dict); a run extended with a
-larger total_steps starts an imitation that has not begun yet at the same fraction of its new
-length, and one that has begun goes on.
+Read it as a diff against train.py, reached only through train.Extension: warm_start clones the
+teacher's actions (behaviour cloning) before PPO, and minibatch_loss adds imitation_coef x
+mean(w(s) (clip(actor mean) - teacher action)^2) on the rollout's states (behaviour-regularised
+PPO, like DAPG). The teacher is robot.projection_law with its jump at +-pi made a ramp: imitating
+the jump grows a slope too steep for int8 inputs (docs/DESIGN.md, docs/concepts/the_stick.md).
+A resume extended by a larger total_steps starts an imitation not yet begun at the same fraction
+of its new length; one that has begun goes on (the checkpoint keeps where, and the frozen copy).
 """
 from dataclasses import asdict, dataclass
 import argparse
@@ -40,39 +32,28 @@ import train
 class RecipeConfig:
     """The teacher recipe's settings; all zero is plain PPO."""
     warm_start_steps: int = 0
-    """Environment steps driven by the teacher whose actions the actor clones before PPO;
-    50k-300k."""
+    """Steps the teacher drives, whose actions the actor clones before PPO; 50k-300k."""
     warm_start_noise: float = 0.3
-    """Std of the noise added to the teacher's actions while collecting, so the data covers
-    recoveries."""
+    """Std of noise on the teacher's actions while collecting, so the data shows recoveries."""
     imitation_coef: float = 0.0
-    """Weight of the imitation term; 0.3-6 keeps the teacher's steering while PPO still moves the
-    policy where its advantages are clear. 0: none."""
+    """Imitation term weight (0: none); 0.3-6 keeps the teacher's steering yet lets PPO learn."""
     imitation_start: float = 0.0
-    """The fraction of PPO iterations run before the imitation term begins (plain PPO first, so
-    the fast gait is found before the precise one is taught); 0-0.9."""
+    """Fraction of PPO iterations before imitation begins (plain PPO finds the fast gait); 0-0.9."""
     imitation_full_stick: float = 1.0
-    """A sample's imitation weight at full stick as a fraction of that at robot.STICK_PRECISE
-    (linear in the command's length between, robot.gait); 1: the same at every deflection, 0: the
-    precise stick imitates, full stick is PPO's alone (the two gaits)."""
+    """Full stick's imitation weight over robot.STICK_PRECISE's; 0-1 (0: full stick is PPO's)."""
     keep_fast_gait: bool = False
-    """When the imitation term begins, a frozen copy of the actor (plain PPO's gait, with
-    imitation_start > 0) becomes full stick's teacher: the target moves from the projection
-    controller's action at the precise stick to the copy's at full stick (linear in robot.gait),
-    so the fast gait is kept while the precise one is taught (the checkpoint keeps the copy)."""
+    """From imitation's start, full stick's teacher is a frozen copy of the actor (fast gait)."""
     teacher_ramp_rad: float = 0.5
     """Width of the ramp that replaces the teacher's jump at an error of +-pi; 0 keeps the jump."""
 
     def __post_init__(self):
-        shell.check_ranges(self, {
-            "warm_start_steps": (0, 1e9), "warm_start_noise": (0.0, 2.0),
-            "imitation_coef": (0.0, 100.0), "imitation_full_stick": (0.0, 1.0),
-            "imitation_start": (0.0, 0.9), "teacher_ramp_rad": (0.0, np.pi)})
+        shell.check_ranges(self, {"warm_start_steps": (0, 1e9), "warm_start_noise": (0.0, 2.0),
+                                 "imitation_coef": (0.0, 100.0), "imitation_full_stick": (0.0, 1.0),
+                                 "imitation_start": (0.0, 0.9), "teacher_ramp_rad": (0.0, np.pi)})
 
 
 def teacher_actions(obs, ramp_rad=0.0) -> np.ndarray:
-    """The teacher's actions (B, 1) for a batch of observations (B, 45): robot.projection_law of
-    each newest frame's angle error, the default controller's gain, no derivative term."""
+    """The teacher's actions (B, 1) for observations (B, 45): projection_law of the angle error."""
     gain = robot.ProjectionController().kp
     error = robot.projection_error(obs)                                                    # (B,)
     return robot.projection_law(error, kp=gain, ramp_rad=ramp_rad)[:, None].astype(np.float32)
@@ -107,8 +88,7 @@ def behaviour_clone(model, obs, actions, epochs=20, batch=512, lr=1e-3) -> float
 
 def imitation_weight(config: RecipeConfig, iteration: int, iterations: int,
                      started: bool = False) -> float:
-    """imitation_coef from the fraction imitation_start of the iterations on (or once started),
-    0 before."""
+    """imitation_coef from the fraction imitation_start of iterations on (or once begun), else 0."""
     if not started and iteration / max(1, iterations - 1) < config.imitation_start:
         return 0.0
     return config.imitation_coef
@@ -119,13 +99,12 @@ COMMAND_COLUMNS = [robot.OBS_INDEX["command_x"], robot.OBS_INDEX["command_y"]]
 
 
 def stick_weights(obs, full_stick=1.0) -> np.ndarray:
-    """Each sample's imitation weight (B,) from its command's length: 1 at robot.STICK_PRECISE,
-    full_stick at STICK_FULL, linear between (exactly 1 everywhere when full_stick = 1)."""
+    """Imitation weights (B,): 1 at robot.STICK_PRECISE to full_stick at STICK_FULL, linear."""
     return (1.0 - (1.0 - full_stick) * robot.gait(obs[:, COMMAND_COLUMNS])).astype(np.float32)
 
 
 class Recipe(train.Extension):
-    """The teacher recipe as a train.Extension."""
+    """The teacher recipe as a train.Extension; checkpoints keep started_at and the frozen copy."""
 
     def __init__(self, config: RecipeConfig, train_config: train.TrainConfig):
         if config.warm_start_steps >= train_config.total_steps:
@@ -190,8 +169,7 @@ def _parser():
 
 
 def parse(argv=None, cli=None) -> tuple:
-    """(TrainConfig, RecipeConfig) of a recipe.py command line (argv: its words after recipe.py);
-    with --resume, the checkpoint's settings, which a given flag may not contradict."""
+    """(TrainConfig, RecipeConfig) from recipe.py's argv, or with --resume the checkpoint's."""
     args = vars((cli or _parser()).parse_args(argv))
     names = set(RecipeConfig.__dataclass_fields__)
     recipe_args = {k: v for k, v in args.items() if k in names}

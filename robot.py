@@ -3,14 +3,12 @@ the projection angle (eq. 1-2), the reward, and the projection controller.
 
     python -c "import robot; print(robot.projection_angle([0, 0, 0, 1], [1, 0]))"
 
-Body frame (shell.py): z is the motor axis w, x is u, y is v. The motor angle q is the pendulum's
-angle from u about w: the pendulum points along cos(q) u + sin(q) v. Everything here is a pure
-function of numbers, so it can be tested with hand-computed values, pasted into a notebook and run
-on the firmware's inputs; rock.py builds the robot from it in PyBullet.
+Body frame (shell.py): z is the motor axis w, x is u, y is v; the motor angle q is the pendulum's
+angle from u about w (it points along cos(q) u + sin(q) v). Everything here is a pure function, to
+test by hand, paste into a notebook, run on the firmware's inputs; rock.py builds it in PyBullet.
 
-A controller is any callable obs (45,) -> action (1,) in [-1, 1] with an optional reset(); the
-action is the target motor velocity over ACTION_SCALE_RAD_S. The trained policy and the int8 model
-share it.
+A controller (the trained policy, the int8 model) is any callable obs (45,) -> action (1,) in
+[-1, 1] with an optional reset(); the action is the target motor velocity / ACTION_SCALE_RAD_S.
 """
 from dataclasses import dataclass, field
 import math
@@ -25,12 +23,10 @@ ACTION_SCALE_RAD_S = 21.0
 
 # paper Table 1: the 15 values of one step, in this order, each scaled then clipped to [-1, 1].
 OBS_SPEC = (
-    ("last_action", 1.0),
-    ("command_x", 1.0), ("command_y", 1.0),
+    ("last_action", 1.0), ("command_x", 1.0), ("command_y", 1.0),
     ("quat_w", 1.0), ("quat_x", 1.0), ("quat_y", 1.0), ("quat_z", 1.0),
     ("gyro_w_rad_s", 1 / 24), ("gyro_u_rad_s", 1 / 12), ("gyro_v_rad_s", 1 / 12),
-    ("motor_velocity_rad_s", 1 / 37.5),
-    ("sin_motor_angle", 1.0), ("cos_motor_angle", 1.0),
+    ("motor_velocity_rad_s", 1 / 37.5), ("sin_motor_angle", 1.0), ("cos_motor_angle", 1.0),
     ("sin_projection_angle", 1.0), ("cos_projection_angle", 1.0),
 )
 OBS_HISTORY = 3
@@ -54,15 +50,13 @@ FIRMWARE_BUDGET_US = {
     "radio_send": 50,          # esp_now_send queues the telemetry (est.)
     "boot": 300_000,           # reset to setup(): ROM, bootloader, the Arduino core (est.)
 }
-"""The firmware's timing budget (firmware/README.md, "Timing budget"), microseconds per call: the
-host-compiled sketch (firmware.sitl) advances its virtual time by these, and firmware_delay_s
-derives the simulator's action_delay_s from them."""
+"""The firmware's timing budget, microseconds per call (firmware/README.md, "Timing budget"): the
+host-compiled sketch (firmware.sitl) advances its clock by these; firmware_delay_s uses them."""
 
 
 def firmware_delay_s(mode="projection", model_in="ram", budget=FIRMWARE_BUDGET_US) -> float:
-    """Step start to the new voltage at the motor module, seconds, by the budget: the angle reply
-    (7-byte request for the velocity, its 11-byte reply, then the angle's 11 bytes on the
-    module's line), the step's computation, inference in policy mode, the 11-byte command."""
+    """Step start to the new motor voltage, by the budget: the angle read (7-byte velocity query,
+    11-byte reply, the angle's 11 bytes), the decision, inference (policy mode), 11-byte command."""
     if mode not in ("projection", "policy") or model_in not in ("ram", "flash"):
         raise ValueError(f"mode={mode!r} must be 'projection' or 'policy', model_in={model_in!r} "
                          "'ram' or 'flash'")
@@ -82,8 +76,7 @@ class RockParams:
     shape: shell.ShellParams = field(default_factory=shell.ShellParams)
     """Shape of the shell (the simulator collides with its convex hull; docs/DESIGN.md)."""
     collision_resolution: tuple = (24, 8)
-    """(n_around, n_rings) of the coarser mesh whose hull the simulator collides with: 362 vertices,
-    at most 1.1 mm inside the fine shell's hull, 6x faster on rough ground than the fine hull."""
+    """(n_around, n_rings) of the coarser mesh whose hull the simulator collides with, for speed."""
     shell_wall_mass_kg: float = 0.172
     """The two printed half-shells (86 g each), spread over the wall."""
     core_mass_kg: float = 0.073
@@ -101,16 +94,11 @@ class RockParams:
     no_load_speed_rad_s: float = 276.0
     """Motor speed at full voltage and zero torque (2640 rpm)."""
     velocity_gain_v_per_rad_s: float = 2.0
-    """kv of the velocity loop V = kv (w_des - w), volts per rad/s (robot: 2; randomised in
-    2..4)."""
+    """kv of the velocity loop V = kv (w_des - w), volts per rad/s (robot: 2; randomised 2..4)."""
     voltage_limit_v: float = 15.0
     """The velocity loop's voltage clip, volts."""
     lateral_friction: float = 0.8
     """Coulomb friction coefficient of the shell (the ground's is 1, PyBullet multiplies them)."""
-    rolling_friction: float = 0.0
-    """PyBullet rolling friction of the shell, metres."""
-    spinning_friction: float = 0.0
-    """PyBullet spinning (torsional) friction of the shell, metres."""
     control_period_s: float = 0.012
     """One environment step (paper's simulation: 12 ms, about 83 Hz)."""
     physics_dt_s: float = 0.003
@@ -119,8 +107,7 @@ class RockParams:
     """Model the firmware's loop: the voltage law once per control step, from the motor speed read
     at the step's start, applied action_delay_s later (False: the law at every physics step)."""
     action_delay_s: float = FIRMWARE_DELAY_S
-    """With firmware_loop, step start to the new voltage: FIRMWARE_DELAY_S, the firmware's budget
-    (firmware_delay_s) on the 3 ms physics grid; randomised 0.5-2x with domain randomisation."""
+    """With firmware_loop, step start to the new voltage (FIRMWARE_DELAY_S); randomize: 0.5-2x."""
 
     def __post_init__(self):
         shell.check_ranges(self, {
@@ -130,7 +117,6 @@ class RockParams:
             "pendulum_radius_m": (0.0, 1.0), "stall_torque_nm": (1e-4, 100.0),
             "no_load_speed_rad_s": (1.0, 1e4), "velocity_gain_v_per_rad_s": (0.0, 100.0),
             "voltage_limit_v": (0.1, 100.0), "lateral_friction": (0.0, 10.0),
-            "rolling_friction": (0.0, 1.0), "spinning_friction": (0.0, 1.0),
             "control_period_s": (1e-4, 1.0), "physics_dt_s": (1e-5, 0.1)})
         longest = self.control_period_s - self.physics_dt_s
         shell.check_ranges(self, {"action_delay_s": (0.0, longest)})
@@ -151,17 +137,15 @@ class TaskConfig:
     terrain: str = "flat"
     """"flat" or "rough" (a height field of 0.1 m cells, random heights)."""
     randomize: bool = False
-    """Domain randomisation: friction 0.1-1, mass shift sigma 30 g, centre-of-mass shift sigma 1 cm,
-    kv 2-4."""
+    """Domain randomisation: friction 0.1-1, mass sigma 30 g, centre of mass sigma 1 cm, kv 2-4."""
     episode_s: float = 10.0
     """Episode length: step() reports truncated=True after round(episode_s / control period)."""
     command_period_s: tuple = (3.0, 5.0)
     """The command is resampled after a uniform time in this range; None keeps it (set_command)."""
     command_mode: str = "direction"
-    """"direction": a random unit vector resampled every command_period_s (the authors').
-    "waypoints": towards a random target point, recomputed every step, a new target once within
-    waypoint_radius_m (the rectangle's corner operator). "tape": towards the point tape_lookahead_m
-    beyond the robot on a tape laid from it in a random direction every command_period_s."""
+    """"direction": a random unit vector resampled every command_period_s (the authors');
+    "waypoints": towards a random target, recomputed every step, a new one within waypoint_radius_m;
+    "tape": tape_lookahead_m ahead on a random tape laid from the robot each command_period_s."""
     waypoint_distance_m: tuple = (1.0, 3.0)
     waypoint_radius_m: float = 0.2
     tape_lookahead_m: float = 0.4
@@ -169,12 +153,10 @@ class TaskConfig:
     """Of every coast_period steps, the first coast_steps force the action to 0; 0: off."""
     coast_period: int = 400
     coast_random_phase: bool = True
-    """Each episode starts at a random point of the coasting period, so parallel robots coast at
-    different times and every rollout mixes coasting and acting; False: each starts coasting."""
+    """Start at a random point of the coast period, so parallel rollouts mix coasting and acting."""
     stick_range: tuple = (1.0, 1.0)
-    """Range of the stick's deflection (the command's length), drawn (uniform) with each new
-    random direction or waypoint: (1, 1) is full stick, the authors' task; (STICK_PRECISE, 1)
-    covers both gaits."""
+    """The stick's deflection (the command's length), drawn uniformly with each new direction or
+    waypoint: (1, 1) is full stick, the authors' task; (STICK_PRECISE, 1) covers both gaits."""
     max_lean_deg: float = 90.0
     """Reset: the body leans 0..this about a random horizontal axis from lying on its side."""
     terrain_size_m: float = 5.0
@@ -209,7 +191,6 @@ def episode_steps(task: TaskConfig, params: RockParams) -> int:
     return int(round(task.episode_s / params.control_period_s))
 
 
-
 class State(NamedTuple):
     """The shell's world pose and velocities, and the motor joint's angle and velocity."""
     position: tuple
@@ -222,8 +203,7 @@ class State(NamedTuple):
 
 @dataclass(frozen=True)
 class JumpManeuver:
-    """The jump (paper III-B): aim the pendulum at start_angle_rad, then volts for spin_s, then
-    coast.
+    """The jump (paper III-B): aim the pendulum at start_angle_rad, volts for spin_s, then coast.
     Defaults: the best of `python examples/jump.py --sweep`; generated into the firmware."""
     volts: float = 15.0
     """Open-loop motor voltage during the spin-up (the model's whole range)."""
@@ -234,15 +214,13 @@ class JumpManeuver:
 
 
 def motor_torque(params: RockParams, target_rad_s, velocity_rad_s, gain=None) -> float:
-    """The authors' motor model: V = clip(kv (w_des - w), -15, 15); torque = stall (V/15 -
-    w/w_0)."""
+    """The paper's motor model: V = clip(kv (w_des - w), -15, 15); torque = stall (V/15 - w/w_0)."""
     gain = params.velocity_gain_v_per_rad_s if gain is None else gain
     return volts_torque(params, gain * (target_rad_s - velocity_rad_s), velocity_rad_s)
 
 
 def volts_torque(params: RockParams, volts, velocity_rad_s) -> float:
-    """Motor torque at a commanded voltage (clipped to the limit) and speed: stall (V/15 -
-    w/w_0)."""
+    """Torque at a commanded voltage (clipped to the limit) and speed: stall (V/15 - w/w_0)."""
     volts = min(max(volts, -params.voltage_limit_v), params.voltage_limit_v)
     return params.stall_torque_nm * (volts / params.voltage_limit_v
                                      - velocity_rad_s / params.no_load_speed_rad_s)
@@ -257,14 +235,12 @@ def rotation_matrix(quat_xyzw) -> np.ndarray:
 
 
 def projection_angle(quat_xyzw, direction, motor_angle=None) -> float:
-    """Pendulum angle theta from u whose ground projection points along direction (paper eq.
-    1-2).
+    """Pendulum angle theta from u whose ground projection points along direction (paper eq. 1-2).
 
-    theta = atan2(u_x d_y - u_y d_x, v_y d_x - v_x d_y), plus pi when w_z < 0 (eq. 2). With
-    motor_angle, theta is unwrapped to the equivalent angle nearest it (the rotation the motor
-    should make). At w_z = 0 the branch flips with rounding: with d along the rolling direction
-    (perpendicular to w) every theta projects onto the line of d (atan2(0, 0)), otherwise theta
-    jumps by pi. That singularity leaves a spherical shell to rounding (docs/DESIGN.md)."""
+    theta = atan2(u_x d_y - u_y d_x, v_y d_x - v_x d_y), plus pi when w_z < 0 (eq. 2). Given
+    motor_angle, theta is unwrapped to the nearest equivalent angle (the turn the motor makes). At
+    w_z = 0 the branch flips with rounding: for d along the rolling direction every theta projects
+    onto d's line (atan2(0, 0)), else it jumps by pi; a sphere is always there (docs/DESIGN.md)."""
     rotation = rotation_matrix(quat_xyzw)
     u, v, w = rotation[:, 0], rotation[:, 1], rotation[:, 2]
     dx, dy = direction
@@ -278,10 +254,8 @@ def projection_angle(quat_xyzw, direction, motor_angle=None) -> float:
 
 def observation_frame(last_action, command, quat_xyzw, gyro_body_rad_s, motor_angle,
                       motor_velocity) -> np.ndarray:
-    """One frame of paper Table 1, scaled and clipped to [-1, 1], in OBS_SPEC order.
-
-    The frame holds the quaternion (given as quat_xyzw) as (w, x, y, z) with w >= 0 (q and -q are
-    the same rotation)."""
+    """One frame of paper Table 1, scaled and clipped to [-1, 1], in OBS_SPEC order; it holds the
+    quaternion quat_xyzw as (w, x, y, z) with w >= 0 (q and -q are the same rotation)."""
     x, y, z, w = quat_xyzw
     if w < 0:
         x, y, z, w = -x, -y, -z, -w
@@ -305,8 +279,7 @@ def unit_command(direction) -> np.ndarray:
 
 
 STICK_DEAD_ZONE = 0.1
-"""A stick deflected less than this is centred: the action is held at 0 (the authors' coasting:
-target velocity 0, not a free-wheeling motor)."""
+"""Smaller deflections are centred: action 0 (the authors' coasting, not a free-wheeling motor)."""
 STICK_PRECISE = 0.5
 """The precise gait's deflection (for a policy trained with both gaits: the course kept as the
 projection controller keeps it). From the dead zone up to here the command's length is this."""
@@ -315,9 +288,8 @@ STICK_FULL = 1.0
 
 
 def stick_command(vector):
-    """The command (paper Table 1, scale 1) a stick vector gives the policy: the stick's direction
-    with its length (the deflection, 0-1) clipped to [STICK_PRECISE, STICK_FULL]; None inside
-    the dead zone (coast)."""
+    """The policy's command (paper Table 1, scale 1) from a stick vector: its direction, its length
+    (the deflection, 0-1) clipped to [STICK_PRECISE, STICK_FULL]; None in the dead zone (coast)."""
     v = np.asarray(vector, dtype=float).reshape(-1)
     if v.shape != (2,) or not np.all(np.isfinite(v)):
         raise ValueError(f"stick {vector!r} must be a finite 2-vector")
@@ -338,8 +310,7 @@ def stick(direction, deflection=STICK_FULL) -> np.ndarray:
 
 
 def gait(command) -> np.ndarray:
-    """Where a command (N, 2) or (2,) is between the two gaits, from its length: 0 at
-    STICK_PRECISE (the precise gait), 1 at STICK_FULL (the fast one), linear between."""
+    """A command's (N, 2) or (2,) gait by length: 0 at STICK_PRECISE, linear to 1 at STICK_FULL."""
     length = np.linalg.norm(np.asarray(command, dtype=float), axis=-1)
     return np.clip((length - STICK_PRECISE) / (STICK_FULL - STICK_PRECISE), 0.0, 1.0)
 
@@ -356,10 +327,9 @@ def quat_from_matrix(rotation) -> list:
 REWARD_WEIGHTS = {"direction": 100.0, "misalignment": -50.0, "regularise": 1.0, "action_rate": -1.0,
                   "motor_velocity_rate": -0.1, "keep_rolling": 3.0, "drift": 0.0, "heading": 0.0,
                   "cross_track": 0.0}
-"""The authors' reward weights (each term is also multiplied by the control period), and three not
-the authors' (0: off): "drift", the sideways part of the velocity averaged over DRIFT_TIME_S;
-"heading", the angle from the command to that averaged velocity over pi, at any speed (1 below
-HEADING_MIN_SPEED_M_S); "cross_track", the distance (m) from the tape (command mode "tape")."""
+"""The authors' reward weights (each term also times the control period) and three of ours (0: off):
+"drift", the sideways velocity averaged over DRIFT_TIME_S; "heading", the angle from the command to
+that average over pi (1 below HEADING_MIN_SPEED_M_S); "cross_track", metres off the tape."""
 DRIFT_TIME_S = 0.5
 """Time constant of the velocity average of the drift term: longer than the shell's wobble."""
 HEADING_MIN_SPEED_M_S = 0.05
@@ -369,9 +339,8 @@ HEADING_MIN_SPEED_M_S = 0.05
 def reward_terms(velocity_xy, command, action, previous_action, motor_velocity,
                  previous_motor_velocity, w_roll, weights, dt, mean_velocity_xy=None,
                  cross_track_m=0.0) -> dict:
-    """The reward terms, each weight x term x control period; mean_velocity_xy (the velocity
-    averaged over DRIFT_TIME_S, default velocity_xy) for the drift and heading terms, cross_track_m
-    (the distance from the tape, 0 without one) for the cross_track term."""
+    """The reward terms, each weight x term x control period; drift and heading use mean_velocity_xy
+    (averaged over DRIFT_TIME_S; default velocity_xy), cross_track cross_track_m (from the tape)."""
     normal = np.array([-command[1], command[0]])
     along, across = float(velocity_xy @ command), float(velocity_xy @ normal)
     mean = velocity_xy if mean_velocity_xy is None else mean_velocity_xy
@@ -382,8 +351,7 @@ def reward_terms(velocity_xy, command, action, previous_action, motor_velocity,
            "regularise": math.exp(-4 * action ** 2),
            "action_rate": (action - previous_action) ** 2 * rolling,
            "motor_velocity_rate": (motor_velocity - previous_motor_velocity) ** 2 * rolling,
-           "keep_rolling": rolling, "heading": heading,
-           "cross_track": abs(cross_track_m)}
+           "keep_rolling": rolling, "heading": heading, "cross_track": abs(cross_track_m)}
     return {name: weights[name] * value * dt for name, value in raw.items()}
 
 
@@ -404,20 +372,17 @@ def reward_weights(text: str) -> dict:
 
 
 def projection_error(obs) -> np.ndarray:
-    """wrap(theta - q) in [-pi, pi) for a batch of observations (B, OBS_SIZE), newest frame: the
-    angle the pendulum must still turn to reach the projection angle."""
+    """wrap(theta - q) in [-pi, pi), newest frame of obs (B, OBS_SIZE): the angle left to turn."""
     obs, col = np.atleast_2d(obs), OBS_INDEX
     motor = np.arctan2(obs[:, col["sin_motor_angle"]], obs[:, col["cos_motor_angle"]])  # (B,)
-    # (B,)
     theta = np.arctan2(obs[:, col["sin_projection_angle"]], obs[:, col["cos_projection_angle"]])
     return np.remainder(theta - motor + np.pi, 2 * np.pi) - np.pi
 
 
 def projection_law(error, rate=0.0, kp=20.0, kd=0.0, ramp_rad=0.0):
-    """The projection controller's action for angle errors e (any shape) and their rates: (kp e +
-    kd de/dt) / ACTION_SCALE_RAD_S, clipped to [-1, 1]. ramp_rad > 0 (the recipe's teacher) turns
-    the jump from +1 to -1 at e = +-pi into a ramp over the last ramp_rad on each side (|action|
-    <= (pi - |e|) / ramp_rad), which a network can imitate without growing a cliff."""
+    """Projection controller action for angle errors e (any shape) and rates: (kp e + kd de/dt) /
+    ACTION_SCALE_RAD_S, clipped to [-1, 1]. ramp_rad > 0 (the recipe's teacher) makes the jump from
+    +1 to -1 at e = +-pi a ramp, |action| <= (pi - |e|) / ramp_rad, which a network can imitate."""
     action = np.clip((kp * error + kd * rate) / ACTION_SCALE_RAD_S, -1.0, 1.0)
     if ramp_rad > 0:
         action = np.sign(error) * np.minimum(np.abs(action), (np.pi - np.abs(error)) / ramp_rad)
@@ -425,9 +390,7 @@ def projection_law(error, rate=0.0, kp=20.0, kd=0.0, ramp_rad=0.0):
 
 
 class ProjectionController:
-    """Paper eq. 1-2 tracked by a PD loop on the angle error, as a target motor velocity.
-
-    From the observation alone: e = wrap(theta - q), action = projection_law(e, de/dt)."""
+    """Paper eq. 1-2, tracked by a PD loop on e = wrap(theta - q) from the observation alone."""
 
     def __init__(self, kp_rad_s_per_rad: float = 20.0, kd_rad_s_per_rad_s: float = 0.0,
                  dt_s: float = 0.012):

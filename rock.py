@@ -2,12 +2,9 @@
 
     python -c "import rock; e = rock.RockEnv(coast_steps=0); e.reset(seed=0); print(e.step([1])[4])"
 
-The robot on paper (parameters, task, motor model, observation, reward, projection controller) is
-robot.py; this module builds it in PyBullet: the shell of shell.py (body frame: z is the motor
-axis w, x is u, y is v) as the base, the pendulum as one link on a revolute joint about z through
-the origin, its centre of mass at pendulum_offset_m along the link's x; q is the joint angle. The
-only actuator is the authors' motor model (a velocity loop commanding a voltage, torque from the
-voltage and the back-EMF), a torque every physics step; PyBullet's joint motor is switched off.
+robot.py is the robot on paper; here it is shell.py's shell as the base, the pendulum a link on a
+revolute joint about z through the origin (centre of mass pendulum_offset_m along its x, angle q),
+driven only by robot.motor_torque each physics step (PyBullet's joint motor off).
 """
 from dataclasses import replace
 import math
@@ -23,10 +20,8 @@ import shell
 
 
 class RockEnv(gymnasium.Env):
-    """Observation: robot.OBS_SIZE values in [-1, 1] (robot.OBS_SPEC x OBS_HISTORY). Action: the
-    target motor velocity / 21 rad/s. Keyword arguments beyond params and task set robot.TaskConfig
-    fields. RockEnv.command is the command the policy sees (direction x the stick's deflection);
-    info["command"] is the unit direction the step's action saw, info["deflection"] its length."""
+    """Observation: robot.OBS_SIZE values in [-1, 1] (robot.OBS_SPEC x OBS_HISTORY); action: target
+    motor velocity / 21 rad/s. Keyword arguments beyond params and task set TaskConfig fields."""
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 83}
 
     def __init__(self, render_mode=None, params: robot.RockParams | None = None,
@@ -35,16 +30,14 @@ class RockEnv(gymnasium.Env):
             raise ValueError(f"render_mode={render_mode!r} must be None or one of "
                              f"{self.metadata['render_modes']}")
         display = _display_available()
-        if render_mode == "human" and not display:
-            # PyBullet's GUI would end the whole process without a reachable display.
+        if render_mode == "human" and not display:  # else PyBullet's GUI ends the whole process
             raise RuntimeError(f"render_mode='human' needs a display (DISPLAY="
                                f"{os.environ.get('DISPLAY')!r} is not reachable); use 'rgb_array'")
         if not display:                   # so that check_env does not try the GUI headless
             self.metadata = {**self.metadata, "render_modes": ["rgb_array"]}
         self.params = prm = params or robot.RockParams()
-        self.task = replace(task or robot.TaskConfig(), **task_kw)
+        self.task, self.render_mode = replace(task or robot.TaskConfig(), **task_kw), render_mode
         self.substeps, self.max_steps = prm.substeps(), robot.episode_steps(self.task, prm)
-        self.render_mode = render_mode
         self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (1,), np.float32)
         self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, (robot.OBS_SIZE,), np.float32)
         self.mesh = shell.make_shell(prm.shape)
@@ -80,9 +73,7 @@ class RockEnv(gymnasium.Env):
             first = self.terrain_shape is None
             if first:
                 self.terrain_centre_m = self.ground_offset_m
-            # One height field, its heights replaced on every reset (a new one each time leaks).
-            # PyBullet centres a field on the middle of its first height range, and a replaced one
-            # keeps that centre: shifting the heights to it keeps the surface where `heights` says.
+            # One height field, reused (new ones leak): shift heights to the centre PyBullet kept.
             shifted = heights if first else heights - self.ground_offset_m + self.terrain_centre_m
             reuse = {} if first else {"replaceHeightfieldIndex": self.terrain_shape}
             self.terrain_shape = p.createCollisionShape(
@@ -103,9 +94,8 @@ class RockEnv(gymnasium.Env):
         if self.robot is not None:
             p.removeBody(self.robot, physicsClientId=cid)
         mass = np.array([prm.shell_wall_mass_kg + prm.core_mass_kg, prm.pendulum_mass_kg])
-        com_shift = np.zeros((2, 3))
+        com_shift, delay = np.zeros((2, 3)), prm.action_delay_s
         friction, self.gain = prm.lateral_friction, prm.velocity_gain_v_per_rad_s
-        delay = prm.action_delay_s
         if self.task.randomize:
             mass = np.maximum(mass + rng.normal(0, 0.030, 2), 0.5 * mass)
             com_shift = np.clip(rng.normal(0, 0.01, (2, 3)), -0.02, 0.02)
@@ -122,11 +112,9 @@ class RockEnv(gymnasium.Env):
             linkInertialFrameOrientations=[[0, 0, 0, 1]], linkParentIndices=[0],
             linkJointTypes=[p.JOINT_REVOLUTE], linkJointAxis=[[0, 0, 1]], physicsClientId=cid)
         p.changeDynamics(self.robot, -1, lateralFriction=friction, linearDamping=0.0,
-                         rollingFriction=prm.rolling_friction, angularDamping=0.0,
-                         spinningFriction=prm.spinning_friction,
-                         localInertiaDiagonal=self.shell_inertia.tolist(), physicsClientId=cid)
-        # PyBullet's joint-speed clamp (100 rad/s) stays: raised, the spinning pendulum blew the
-        # simulation up above about 150 rad/s at every physics step tried (docs/DESIGN.md, jumping).
+                         angularDamping=0.0, localInertiaDiagonal=self.shell_inertia.tolist(),
+                         physicsClientId=cid)
+        # Keep PyBullet's 100 rad/s joint-speed clamp: raised, it blew up (docs/DESIGN.md, jumping).
         p.changeDynamics(self.robot, 0, jointDamping=0.0, linearDamping=0.0, angularDamping=0.0,
                          localInertiaDiagonal=[self.pendulum_inertia] * 3, physicsClientId=cid)
         p.setJointMotorControl2(self.robot, 0, p.VELOCITY_CONTROL, force=0.0, physicsClientId=cid)
@@ -172,16 +160,14 @@ class RockEnv(gymnasium.Env):
         else:                                     # a centred stick at reset: coast, facing +x
             self.set_command(options["command"])
         self.steps = 0
-        self.next_command_step = self._command_interval(rng)
-        self.waypoint = self.tape = None
+        self.next_command_step, self.waypoint, self.tape = self._command_interval(rng), None, None
         if self.task.command_mode == "tape" and "command" not in options:
             self.tape = np.asarray(position[:2]), self.direction
         if self.task.command_mode == "waypoints" and "command" not in options:
             self._next_waypoint(np.asarray(position[:2]), rng)
             self.next_command_step = None
         self.last_action, self.last_motor_velocity, self.volts = 0.0, 0.0, 0.0
-        self.mean_velocity = np.zeros(2)
-        self.coast_phase = 0                    # drawn last: the draws above stay as they were
+        self.mean_velocity, self.coast_phase = np.zeros(2), 0  # drawn last: earlier draws unchanged
         if self.task.coast_steps and self.task.coast_random_phase:
             self.coast_phase = int(rng.integers(self.task.coast_period))
         if "command" not in options:
@@ -215,8 +201,7 @@ class RockEnv(gymnasium.Env):
             angle, distance = rng.uniform(-np.pi, np.pi), rng.uniform(*distances)
             target = position_xy + distance * np.array([np.cos(angle), np.sin(angle)])
             if np.all(np.abs(target) <= limit):
-                self.waypoint = target
-                self.direction = robot.unit_command(target - position_xy)
+                self.waypoint, self.direction = target, robot.unit_command(target - position_xy)
                 return
         raise ValueError(f"no waypoint {self.task.waypoint_distance_m} m from "
                          f"{position_xy.round(2)} fits within +-{limit} m (terrain_size_m="
@@ -256,9 +241,8 @@ class RockEnv(gymnasium.Env):
             self.direction = robot.unit_command(self.waypoint - position_xy)
 
     def set_command(self, vector):
-        """The operator's stick (robot.stick(direction, deflection)), as robot.stick_command
-        gives it to the policy; inside STICK_DEAD_ZONE the action is held at 0 and the last
-        command stays in the observation (docs/concepts/the_stick.md)."""
+        """The operator's stick (robot.stick(direction, deflection)), as robot.stick_command gives
+        it; in the dead zone the action is 0, the last command kept (docs/concepts/the_stick.md)."""
         command = robot.stick_command(vector)
         self.centred = command is None
         if command is not None:
@@ -283,16 +267,15 @@ class RockEnv(gymnasium.Env):
         return np.concatenate(self.history).astype(np.float32)                      # (45,)
 
     def _info(self, terms, direction, deflection, coasting=False):
-        """direction and deflection: the command the step's action saw; coasting: the action was
-        forced to 0 (_coasting), so the policy's sample had no effect."""
+        """"command" and "deflection": the unit direction and length the step's action saw;
+        "coasting": the action was forced to 0 (_coasting), so the policy's sample had no effect."""
         s = self._state
         return {"reward_terms": terms, "command": direction.copy(), "deflection": deflection,
                 "position": np.array(s.position), "velocity": np.array(s.linear),
                 "motor_angle": s.motor_angle, "gain": self.gain, "coasting": coasting}
 
     def step(self, action):
-        """A template of small methods (gym-pybullet-drones'): actuation, the operator's new
-        command, the observation, the reward against the command the action saw, termination."""
+        """Actuate, update the command, observe, reward what the action saw, check termination."""
         if self._closed or self._state is None:
             raise RuntimeError("RockEnv.step() after close() or before reset(): reset() first "
                                "(after close(), on a new RockEnv)")
@@ -343,7 +326,6 @@ class RockEnv(gymnasium.Env):
                        self.substeps)
 
     def _observe(self, state: robot.State, rotation):
-        """The newest frame into the history."""
         self.history = [self._frame(state, rotation)] + self.history[:-1]
 
     def _reward(self, state: robot.State, rotation, command, tape, action, previous_action,
@@ -354,8 +336,8 @@ class RockEnv(gymnasium.Env):
         w_roll = float(rotation[:, 2] @ np.asarray(state.angular))
         off = np.linalg.det([tape[1], state.position[:2] - tape[0]]) if tape is not None else 0.0
         return robot.reward_terms(velocity, command, action, previous_action, state.motor_velocity,
-                            previous_motor_velocity, w_roll, self.task.reward_weights, dt,
-                            self.mean_velocity, float(off))
+                                  previous_motor_velocity, w_roll, self.task.reward_weights, dt,
+                                  self.mean_velocity, float(off))
 
     def _terminated(self, state: robot.State) -> str:
         """Why the episode must end now (the simulation blew up), or "" to go on."""
@@ -370,7 +352,6 @@ class RockEnv(gymnasium.Env):
         return ""
 
     def _truncated(self) -> bool:
-        """The time limit: episode_s is up."""
         return self.steps >= self.max_steps
 
     def drive(self, torque_at, substeps):
@@ -420,8 +401,7 @@ class RockEnv(gymnasium.Env):
 
 
 def _checked_reset_options(options) -> dict:
-    """reset's options: position (finite x, y in metres), yaw and motor_angle (finite radians),
-    command (the stick's; stick_command checks it); ValueError for anything else."""
+    """reset's options: position (finite x, y in m), yaw, motor_angle (finite rad), command."""
     options, allowed = dict(options or {}), {"command", "position", "motor_angle", "yaw"}
     if set(options) - allowed:
         raise ValueError(f"unknown reset options {sorted(set(options) - allowed)}; allowed: "

@@ -2,19 +2,15 @@
 
     python -c "import shell; print(shell.rolling_profile(shell.make_shell())['tilt_deg'].max())"
 
-Body frame (used by every module of this library):
-  * origin: the centre of the shell, on the motor axis, in the seam plane of the hemispheres;
-  * z axis: the motor axis w (paper Fig. 3); the "upper" hemisphere is z > 0;
-  * x axis: u, the direction the upper hemisphere's bulge points to; y = z cross x is v.
+Body frame (all modules): origin at the shell centre, on the motor axis, in the seam plane; z is the
+motor axis w (paper Fig. 3), z > 0 the "upper" half; x is u, toward its bulge; y = z cross x is v.
 
 The shape (paper section II-A-1): two identical hemispheres joined with a rotational offset (default
-180 deg), each with one bulged side and one dented side. A point of the base ellipsoid (equatorial
-radius R, half-length H along z) at polar angle phi and azimuth psi is scaled radially by
-1 + s(phi) a(psi), where
+180 deg), each with one bulged and one dented side. A point of the base ellipsoid (equatorial radius
+R, half-length H along z) at polar angle phi, azimuth psi is scaled radially by 1 + s(phi) a(psi):
   s(phi) = sin^2(2 phi)   vanishes with its slope at pole and seam: the halves meet smoothly;
   a(psi) = bulge (1 + cos psi)/2 - dent (1 - cos psi)/2   is +bulge on the +x side, -dent on the -x.
-The lower hemisphere uses a(psi - offset): it is the upper one turned 180 deg about x, then by
-`offset` about z.
+The lower hemisphere uses a(psi - offset): the upper turned 180 deg about x, then `offset` about z.
 """
 from dataclasses import dataclass
 
@@ -50,8 +46,7 @@ class Mesh:
 
 
 def check_ranges(owner, ranges: dict) -> None:
-    """Raise ValueError naming the first field of owner (a dataclass) outside its [low, high];
-    NaN, bools and non-numbers fail too. Used by every config of this library."""
+    """ValueError naming owner's first field outside [low, high]; NaN, bools, non-numbers fail."""
     for name, (low, high) in ranges.items():
         value = getattr(owner, name)
         number = isinstance(value, (int, float, np.integer, np.floating))
@@ -78,8 +73,7 @@ def validate(params: ShellParams) -> None:
 
 
 def surface_point(params: ShellParams, phi, psi, inset_m=0.0):
-    """Points of the shell surface at polar angle phi (0 = +z pole) and azimuth psi; inset_m
-    moves them inward radially."""
+    """Shell surface points at polar angle phi (0 = +z pole) and azimuth psi, inset_m inward."""
     phi, psi = np.broadcast_arrays(np.asarray(phi, float), np.asarray(psi, float))
     base = np.stack([params.radius_m * np.sin(phi) * np.cos(psi),
                      params.radius_m * np.sin(phi) * np.sin(psi),
@@ -108,12 +102,10 @@ def ring_vertices(params, phis, inset_m=0.0):
 
 
 def stitch_rings(rings, offsets, n):
-    """Triangles between consecutive rings (a ring of 1 vertex is a pole); outward if rings go
-    from +z to -z."""
+    """Triangles between consecutive rings (a 1-vertex ring is a pole), outward from +z to -z."""
     faces = []
     for k in range(len(rings) - 1):
-        a, b = offsets[k], offsets[k + 1]
-        j = np.arange(n)
+        a, b, j = offsets[k], offsets[k + 1], np.arange(n)
         jn = (j + 1) % n
         if len(rings[k]) == 1:
             faces.append(np.stack([np.full(n, a), b + j, b + jn], 1))
@@ -133,8 +125,7 @@ def stack_rings(rings):
 
 
 def make_shell(params: ShellParams = ShellParams()) -> Mesh:
-    """The closed outer surface: poles, n_rings bands per hemisphere, one shared seam ring (no
-    duplicates)."""
+    """The closed outer surface: poles, n_rings bands per hemisphere, one shared seam ring."""
     validate(params)
     upper = np.pi / 2 * np.arange(params.n_rings + 1) / params.n_rings  # 0 .. pi/2 (seam included)
     phis = np.concatenate([upper, np.pi - upper[-2::-1]])  # mirror: the halves are identical
@@ -144,8 +135,7 @@ def make_shell(params: ShellParams = ShellParams()) -> Mesh:
 
 
 def edge_counts(mesh: Mesh) -> dict:
-    """How many faces share each undirected edge, and whether every directed edge appears once
-    (orientation)."""
+    """Faces per undirected edge, and whether each directed edge appears once (orientation)."""
     directed = np.concatenate([mesh.faces[:, [0, 1]], mesh.faces[:, [1, 2]], mesh.faces[:, [2, 0]]])
     undirected = np.sort(directed, axis=1)
     _, counts = np.unique(undirected, axis=0, return_counts=True)
@@ -155,16 +145,12 @@ def edge_counts(mesh: Mesh) -> dict:
 
 def _solid_properties(mesh: Mesh):
     """Volume, first and second moments of the enclosed solid (unit density), by the divergence
-    theorem.
-
-    Each face and the origin form a signed tetrahedron; integrals over it are exact polynomials of
-    its corners."""
+    theorem: each face and the origin form a signed tetrahedron with exact polynomial integrals."""
     a, b, c = (mesh.vertices[mesh.faces[:, k]] for k in range(3))                  # (M, 3) each
     det = np.einsum("ij,ij->i", a, np.cross(b, c))  # (M,) 6 x signed volume
     volume = det.sum() / 6
     first = (det[:, None] * (a + b + c)).sum(0) / 24                              # integral of x dV
-    # integral of x_i x_j over a tetrahedron with a corner at the origin:
-    # det/120 (sum_k p_k p_k^T + s s^T)
+    # integral of x_i x_j over a tetrahedron with a corner at 0: det/120 (sum_k p_k p_k^T + s s^T)
     s = a + b + c
     second = np.einsum("m,mi,mj->ij", det, a, a) + np.einsum("m,mi,mj->ij", det, b, b) \
         + np.einsum("m,mi,mj->ij", det, c, c) + np.einsum("m,mi,mj->ij", det, s, s)
@@ -182,9 +168,8 @@ def vertex_normals(mesh: Mesh) -> np.ndarray:
 
 
 def mass_properties(mesh: Mesh, mass_kg: float, thickness_m: float | None = None) -> dict:
-    """Volume (m^3), centroid (m) and inertia tensor about the centroid (kg m^2) for a uniform
-    solid of mass_kg, or, with thickness_m, for a uniform wall of that thickness inside the surface
-    (outer solid minus inner)."""
+    """Volume (m^3), centroid (m) and inertia about the centroid (kg m^2) of a uniform solid of
+    mass_kg; with thickness_m, of a wall that thick inside the surface (outer solid minus inner)."""
     if not (np.isfinite(mass_kg) and mass_kg > 0):
         raise ValueError(f"mass_kg={mass_kg!r} must be a positive number")
     volume, first, second = _solid_properties(mesh)
@@ -194,8 +179,7 @@ def mass_properties(mesh: Mesh, mass_kg: float, thickness_m: float | None = None
         inner = Mesh(mesh.vertices - thickness_m * vertex_normals(mesh), mesh.faces)
         v_in, f_in, s_in = _solid_properties(inner)
         volume, first, second = volume - v_in, first - f_in, second - s_in
-    density = mass_kg / volume
-    centroid = first / volume
+    density, centroid = mass_kg / volume, first / volume
     second_c = density * second - mass_kg * np.outer(centroid, centroid)  # about the centroid
     inertia = np.trace(second_c) * np.eye(3) - second_c                            # I = tr(S) 1 - S
     return {"volume_m3": volume, "centroid_m": centroid, "inertia_kg_m2": inertia,
@@ -212,34 +196,30 @@ def rolling_profile(mesh: Mesh, n: int = 180, step_deg: float = 0.05,
                     smooth_m: float | None = None) -> dict:
     """Quasi-static roll of the shell on flat ground, one turn about its motor axis.
 
-    The motor axis starts horizontal along world y; for each roll angle alpha about it, the shell
-    tilts by beta about world x (the rolling direction) to the nearest stable rest: a local minimum
-    of the centroid height above the ground, followed downhill from the previous alpha (what a
-    slowly rolling shell does). The ground height is a soft minimum of the vertex heights (width
-    smooth_m; by default 2.5 x the sag of the longest edge, edge^2 / 8 r), so the facets of the mesh
-    do not create rests of their own. Returns roll_deg, tilt_deg (motor axis above horizontal),
-    centroid_height_m and contact_body_m (N, 3): the lowest vertex, in the body frame."""
+    The motor axis starts horizontal along world y. At each roll angle alpha about it, the shell
+    tilts by beta about world x (the rolling direction) downhill from the last rest to the next
+    local minimum of centroid height, as a slowly rolling shell does. The ground is a soft minimum
+    of the vertex heights (width smooth_m, default 2.5 x the longest edge's sag edge^2 / 8 r), so
+    facets make no rests of their own. Returns roll_deg, tilt_deg (motor axis above horizontal),
+    centroid_height_m and contact_body_m (N, 3), the lowest vertex in the body frame."""
     if not (isinstance(n, int) and n >= 8):
         raise ValueError(f"n={n!r} must be an integer >= 8")
     volume, first, _ = _solid_properties(mesh)
     points = mesh.vertices - first / volume  # about the centroid
     if smooth_m is None:
-        # (M, 3, 3)
-        edges = mesh.vertices[mesh.faces] - mesh.vertices[np.roll(mesh.faces, 1, axis=1)]
+        edges = mesh.vertices[mesh.faces] - mesh.vertices[np.roll(mesh.faces, 1, axis=1)]  # (M,3,3)
         longest, radius = np.linalg.norm(edges, axis=2).max(), np.linalg.norm(points, axis=1).mean()
         smooth_m = 2.5 * longest ** 2 / (8 * radius)
     to_world = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # body z -> world y
 
     def heights(alpha, beta):
         return points @ (rotation([1, 0, 0], beta) @ to_world @ rotation([0, 0, 1], alpha))[2]
-
     def rest_height(alpha, beta):
         z = heights(alpha, beta)
         return -(z.min() - smooth_m * np.log(np.exp(-(z - z.min()) / smooth_m).sum()))
 
-    step = np.radians(step_deg)
+    step, beta = np.radians(step_deg), 0.0
     rolls, tilts, centroid_heights, contacts = np.radians(np.arange(n) * 360.0 / n), [], [], []
-    beta = 0.0
     for alpha in rolls:
         h = rest_height(alpha, beta)
         for direction in (1, -1):  # walk downhill, either way

@@ -3,11 +3,9 @@
     python train.py --total-steps 600000 --run-dir runs/ppo       # Ctrl-C, then --resume to go on
     python train.py --help                                         # every setting, with its range
 
-One iteration (after rsl_rl): act in num_envs robots for steps_per_env steps, store, compute GAE
-returns, then epochs x minibatches of clipped-surrogate updates with the learning rate adapted to a
-KL target. Simulation runs in num_workers processes, each stepping its share of the robots in turn.
-A recipe that adds to PPO (recipe.py) does so through one seam, the Extension class below. Every
---flag is a TrainConfig field, its help the docstring under it (the CleanRL and nanoGPT way).
+One iteration (after rsl_rl): act in num_envs robots for steps_per_env steps, compute GAE returns,
+then epochs x minibatches of clipped-surrogate updates, the learning rate following a KL target. A
+recipe adds to PPO through one seam, Extension; every --flag and its help come from TrainConfig.
 """
 from dataclasses import dataclass, fields
 import argparse
@@ -34,8 +32,7 @@ import shell
 class TrainConfig:
     """PPO for RockEnv; the defaults are the authors' settings where the paper gives them."""
     total_steps: int = 1_050_000
-    """Environment steps in all (the authors: 52-180 million on a GPU); 0.5-5 million are worth a
-    try on a laptop's cores."""
+    """Environment steps in all: 0.5-5 million on a laptop (the authors: 52-180 million, GPU)."""
     num_envs: int = 32
     """Robots simulated in parallel; 16-64. More: steadier gradients, fewer updates per step."""
     num_workers: int = 2
@@ -45,8 +42,7 @@ class TrainConfig:
     terrains: str = "rough,flat"
     """Comma-separated terrains ("rough", "flat"), given to the robots in turn."""
     command_modes: str = "direction"
-    """Comma-separated command modes ("direction": the authors' random directions; "waypoints",
-    "tape": the rectangle's two operators on random courses), given to the robots in turn."""
+    """Comma-separated command modes, in turn: "direction" (authors'), "waypoints" or "tape"."""
     coast: bool = True
     """Force the action to 0 for 100 of every 400 steps, as the authors trained."""
     gaits: bool = False
@@ -86,11 +82,9 @@ class TrainConfig:
     run_dir: str = "runs/default"
     """Where the checkpoint and CSV log go."""
     checkpoint_every: int = 10
-    """Iterations between checkpoints (also written at the end, and at the end of the iteration
-    that Ctrl-C or SIGTERM interrupts)."""
+    """Iterations between checkpoints; one is also written at the end and on Ctrl-C or SIGTERM."""
     resume: str = ""
-    """A checkpoint to continue from: its own settings are used, only total_steps may change (a
-    larger one extends the run)."""
+    """A checkpoint to go on from with its own settings; only total_steps may change (to extend)."""
 
     def __post_init__(self):
         if self.num_envs * self.steps_per_env < 2 * self.minibatches:
@@ -118,12 +112,10 @@ class TrainConfig:
 
 
 def compute_gae(rewards, values, next_values, terminated, truncated, gamma, lam):
-    """Advantages and returns over a rollout; all arrays (T, N).
-
-    next_values[t] is V(s_{t+1}); where an episode was cut off by the time limit it is the value of
-    the cut-off state, where it terminated it is ignored. With d_t = terminated_t or truncated_t:
+    """Advantages and returns over a rollout; all arrays (T, N). next_values[t] is V(s_{t+1}): the
+    cut-off state's value where the time limit ended an episode, ignored where it terminated:
         delta_t = r_t + gamma (1 - terminated_t) V(s_{t+1}) - V(s_t)
-        A_t     = delta_t + gamma lam (1 - d_t) A_{t+1}
+        A_t     = delta_t + gamma lam (1 - d_t) A_{t+1}        (d_t = terminated_t or truncated_t)
         R_t     = A_t + V(s_t)"""
     advantages = np.zeros_like(rewards)
     running = np.zeros_like(rewards[0])
@@ -142,10 +134,8 @@ def gaussian_log_prob(actions, mean, log_std):
 
 def ppo_loss(mean, log_std, value, actions, old_log_prob, advantages, returns, acted, clip,
              value_coef, entropy_coef):
-    """PPO's loss on one minibatch: the clipped surrogate over the samples whose action acted
-    (acted = 0 where coasting forced the action to 0: that sample had no effect, so it credits
-    nothing), the critic's squared error on every sample (a coasting step still shows what the
-    state is worth) and the entropy bonus; (loss, parts with the clip fraction)."""
+    """PPO's loss on one minibatch, (loss, parts): the clipped surrogate over samples that acted
+    (a coasting step's forced 0 earns no credit), the critic's error on all, the entropy bonus."""
     ratio = torch.exp(gaussian_log_prob(actions, mean, log_std) - old_log_prob)          # (B,)
     clipped = torch.min(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages)  # ex. 13
     share = acted / acted.sum().clamp(min=1.0)                       # (B,): a mean over acted ones
@@ -161,12 +151,9 @@ def ppo_loss(mean, log_std, value, actions, old_log_prob, advantages, returns, a
 
 
 class Extension:
-    """The seam through which a recipe adds to PPO; this base class is plain PPO.
-
-    warm_start runs once before a fresh run's first iteration and returns (obs, environment steps
-    it used); minibatch_loss gets the PPO loss of one minibatch and returns the loss to minimise;
-    settings is what the checkpoint records of the extension's configuration, state_dict its
-    learning state, which load_state_dict puts back when a run resumes."""
+    """The seam through which a recipe adds to PPO; this base class is plain PPO. warm_start runs
+    before a fresh run and returns (obs, steps used); minibatch_loss returns the loss to minimise;
+    a checkpoint keeps settings() and state_dict(), which load_state_dict puts back on resume."""
 
     def warm_start(self, model, envs, obs, config) -> tuple:
         return obs, 0
@@ -185,8 +172,7 @@ class Extension:
 
 
 def robot_specs(config: TrainConfig, seed_offset: int = 0) -> list:
-    """(RockEnv keyword arguments, first reset seed) of each robot: terrains and command modes
-    given out in turn, robot i seeded with seed + 1000 i + seed_offset (a resume's: new robots)."""
+    """Each robot's (RockEnv kwargs, seed): terrains, modes in turn; seed + 1000 i + seed_offset."""
     terrains, modes = config.terrains.split(","), config.command_modes.split(",")
     low = robot.STICK_PRECISE if config.gaits else 1.0             # the stick's range: [low, 1]
     return [({"terrain": terrains[i % len(terrains)], "command_mode": modes[i % len(modes)],
@@ -196,8 +182,7 @@ def robot_specs(config: TrainConfig, seed_offset: int = 0) -> list:
 
 
 def collect_rollout(model, envs, obs, steps):
-    """steps x num_envs transitions with the stochastic policy; returns (buffer of (T, N) arrays,
-    the next observations, returns of the episodes that finished)."""
+    """steps x num_envs transitions: ((T, N) arrays, next obs, the finished episodes' returns)."""
     cpu.set_threads("rollout")
     buf = {k: np.zeros((steps, len(obs)), np.float32) for k in ("rewards", "values",
            "next_values", "terminated", "truncated", "log_prob", "along", "acted")}  # (T, N) each
@@ -229,8 +214,7 @@ def collect_rollout(model, envs, obs, steps):
 
 
 def explained_variance(values, returns) -> float:
-    """1 - Var(returns - values) / Var(returns): 1 when the critic predicts the returns, 0 when it
-    does no better than their mean, below 0 when worse (CleanRL logs it)."""
+    """1 - Var(returns - values) / Var(returns): 1 for a perfect critic, 0 for a mean, < 0 worse."""
     spread = np.var(returns)
     return float(1 - np.var(returns - values) / spread) if spread > 0 else float("nan")
 
@@ -260,8 +244,7 @@ def update(model, optimizer, buf, config, extension, iteration, iterations, lr) 
                                    mb["advantages"], mb["returns"], mb["acted"], config.clip,
                                    config.value_coef, config.entropy_coef)
             loss = extension.minibatch_loss(model, loss, mean, mb, iteration, iterations)
-            # KL of the minibatch's new policy from the rollout's (Gaussians: closed form), over
-            # the samples that acted; the learning rate follows it (rsl_rl's adaptive rule).
+            # closed-form Gaussian KL from the rollout's policy over acted samples; rsl_rl's lr rule
             with torch.no_grad():
                 std = model.log_std.exp()
                 each = (torch.log(std / old_std) + (old_std ** 2 + (old_mean[index] - mean) ** 2)
@@ -293,8 +276,7 @@ PROGRESS = ("columns: iteration/of | environment steps | steps/s overall (rollou
 
 
 def train(config: TrainConfig, extension: Extension | None = None, stop_after: int = 0) -> dict:
-    """Trains, printing one line per iteration; returns the final figures and the checkpoint
-    path. stop_after > 0 stops after that many iterations (a test replays a run's first ones)."""
+    """Trains, printing a line per iteration; returns a summary. stop_after > 0: that many only."""
     extension = extension or Extension()
     agent.seed_all(config.seed)                   # everything seeded in one place
     model = agent.ActorCritic(hidden=agent.hidden_sizes(config.hidden), init_std=config.init_std,
@@ -357,8 +339,7 @@ def train(config: TrainConfig, extension: Extension | None = None, stop_after: i
 
 
 def exit_status(result: dict) -> int:
-    """A script's exit status for train()'s result: 0 for a finished run, 128 + the signal's number
-    for a stopped one (as a shell reports it), so that `python train.py && ...` does not go on."""
+    """0 if finished, 128 + the signal's number if stopped (as a shell reports), so `&&` stops."""
     return 128 + signal.Signals[result["stopped_by"]] if result["stopped_by"] else 0
 
 
@@ -367,8 +348,7 @@ def fields_of(cls) -> list:
 
 
 def resume_config(path, total_steps=None, given: dict | None = None) -> TrainConfig:
-    """The TrainConfig a checkpoint was trained with, set to resume from it, longer with a larger
-    total_steps; given settings (flags) may not contradict it (agent.check_resume)."""
+    """The checkpoint's TrainConfig to resume it (larger total_steps: longer); flags must agree."""
     given = {**(given or {}), **({"total_steps": total_steps} if total_steps else {})}
     state = agent.check_resume(path, given, fields_of(TrainConfig))
     total = given.get("total_steps") or state["config"]["total_steps"]
@@ -379,8 +359,7 @@ def resume_config(path, total_steps=None, given: dict | None = None) -> TrainCon
 
 
 def config_from_args(args: dict) -> TrainConfig:
-    """TrainConfig from the flags given; with --resume, the checkpoint's own settings, which a given
-    flag may not contradict (total_steps excepted)."""
+    """TrainConfig from the flags given, or with --resume the checkpoint's (resume_config)."""
     resume = args.get("resume")
     return resume_config(resume, args.get("total_steps"), args) if resume else TrainConfig(**args)
 

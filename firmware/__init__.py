@@ -3,9 +3,8 @@ array, the pairing secrets), importable without the deploy extra; firmware.sitl 
 
     python -c "import firmware; print(firmware.secrets_file('24:6F:28:AA:BB:CC'))"
 
-deploy.firmware_files reads a model's quantisation, ops and arena and passes them here; everything
-the firmware needs from robot.py and the model is generated, never copied by hand, and each
-generated file says in its first line what generated it, from what.
+deploy.firmware_files passes a model's quantisation, ops and arena here. What the firmware needs
+from robot.py and the model is generated, never copied by hand; each file's first line says so.
 """
 import math
 import os
@@ -17,8 +16,7 @@ import numpy as np
 import robot
 
 ARENA_MARGIN = 1.25
-"""The firmware's arena is the host measurement times this (host pointers are 8 bytes, the ESP32's
-4)."""
+"""The firmware's arena: the host's measurement times this (pointers: 8 bytes here, 4 on ESP32)."""
 RESOLVER_CALLS = {"FULLY_CONNECTED": "AddFullyConnected", "RELU": "AddRelu", "TANH": "AddTanh",
                   "MINIMUM": "AddMinimum", "MAXIMUM": "AddMaximum", "QUANTIZE": "AddQuantize",
                   "DEQUANTIZE": "AddDequantize", "RELU_N1_TO_1": "AddReluN1To1", "ELU": "AddElu"}
@@ -45,18 +43,15 @@ def parse_mac(text, name="station_mac") -> list:
 
 
 def selftest_inputs(count=4) -> np.ndarray:
-    """Fixed observations (count, 45) in [-1, 1] for the firmware's boot self-test: the same every
-    time, so the committed config is reproducible."""
+    """Observations (count, 45) in [-1, 1] for the boot self-test, fixed so the config is stable."""
     k = np.arange(robot.OBS_SIZE)
     return np.stack([np.sin(0.7 * k * (n + 1) + n) for n in range(count)]).astype(np.float32)
 
 
 def files(model_bytes, int8, ops, arena, tests, outputs, source="(bytes)",
           station_mac="FF:FF:FF:FF:FF:FF") -> dict:
-    """path under firmware/ -> text: rock/model_data.cc (the model as a C array) and
-    libraries/rock_core/src/rock_config.h (observation, quantisation from int8's scales and zero
-    points, ops, arena, the boot self-test's int8 inputs and expected outputs, motor, controller,
-    stick, jump)."""
+    """path under firmware/ -> text: rock/model_data.cc (the model as a C array) and rock_config.h
+    (observation, quantisation, ops, arena, boot self-test, motor, controller, stick, jump)."""
     mac = parse_mac(station_mac)
     unknown = [op for op in ops if op not in RESOLVER_CALLS]
     if unknown:
@@ -113,8 +108,8 @@ def files(model_bytes, int8, ops, arena, tests, outputs, source="(bytes)",
 
 
 def secrets_file(robot_mac, existing=None) -> str:
-    """rock_secrets.h: the ESP-NOW keys and the robot's MAC for the station. The keys of an
-    existing file are kept (new keys would unpair a robot and station already flashed)."""
+    """rock_secrets.h: the ESP-NOW keys and the robot's MAC for the station. An existing file's keys
+    are kept: new ones would unpair a robot and station already flashed."""
     mac = parse_mac(robot_mac, "robot_mac")
     keys = {name: secrets.token_bytes(16) for name in ("ROCK_ESPNOW_PMK", "ROCK_ESPNOW_LMK")}
     for name in keys:

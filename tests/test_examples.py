@@ -294,3 +294,11 @@ def test_the_stall_watchdog_kicks_only_a_shell_at_rest_whose_controller_asks_for
     assert watchdog.kicked == 1
     with pytest.raises(ValueError, match="kick=2"):
         stall.Watchdog(watchdog, kick=2)
+
+
+def test_smoke_digests_replay_within_one_process():
+    from examples import digests
+    first = digests.trajectory("rough", "tape", (0.5, 1.0), steps=40)
+    assert len(first) == 16 and int(first, 16) >= 0
+    assert digests.trajectory("rough", "tape", (0.5, 1.0), steps=40) == first   # same seed
+    assert digests.trajectory("rough", "tape", (0.5, 1.0), steps=40, seed=4) != first

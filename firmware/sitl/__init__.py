@@ -4,17 +4,10 @@ the stand-ins of firmware/sitl/include, steering the simulated robot (rock.RockE
     python -c "from firmware import sitl; s = sitl.Sitl(); s.boot(); s.run_until(2e6); \
 print(s.serial())"
 
-The sketch runs as a coroutine in a world (firmware/sitl/world.cpp) whose time is virtual: every
-call the sketch makes costs its entry of robot.FIRMWARE_BUDGET_US. The world holds what outlives a
-reboot (the motor module, the BNO085, the radio); the sketch is loaded from a fresh copy of its
-shared library at every boot, so a restart re-runs setup() from fresh file-scope state. Inference
-runs the model bytes the sketch passes to its interpreter in the host's TFLite Micro (the
-tflite-micro package: the microcontroller's kernels). One Sitl at a time in a process: the world's
-state is the library's.
-
-Coupling to the 3 ms physics (cosimulate): at each physics step k the world's sensors are set to
-the state at t_k, the sketch runs to t_k + 1.5 ms, and the module's output then drives the step
-[t_k, t_k + 3 ms): what the firmware reads and writes goes to the nearest physics step.
+The sketch runs as a coroutine in world.cpp, whose time is virtual: each call it makes costs its
+entry of robot.FIRMWARE_BUDGET_US. The world keeps what outlives a reboot (motor module, BNO085,
+radio); each boot loads a fresh copy of the sketch, so setup() starts from fresh file-scope state.
+Inference runs in the host's TFLite Micro (the microcontroller's kernels); one Sitl per process.
 """
 import ctypes
 import hashlib
@@ -52,11 +45,10 @@ def _sources():
 
 
 def build(out_dir=None) -> dict:
-    """Compiles world.so and sketch.so (rock.ino as committed) with g++, into out_dir (default: a
-    folder under the system's temporary directory named by the sources' hash, reused while they
-    are unchanged). The sketch is paired with STATION_MAC through a copy of rock_config.h and a
-    rock_secrets.h of random keys in the build folder, beside a copy of rock_core.h (its
-    "rock_config.h" is looked up beside it)."""
+    """Compiles world.so and sketch.so (rock.ino as committed) with g++ into out_dir (default: a
+    temporary folder named by the sources' hash, reused while they are unchanged). The build folder
+    pairs the sketch with STATION_MAC: a patched rock_config.h, a rock_secrets.h of random keys and
+    a copy of rock_core.h, whose #include "rock_config.h" then finds the patched one beside it."""
     if shutil.which("g++") is None:
         raise RuntimeError("sitl.build needs g++ on the PATH")
     digest = hashlib.sha256(b"".join(open(f, "rb").read() for f in _sources())).hexdigest()[:12]
@@ -79,8 +71,7 @@ def build(out_dir=None) -> dict:
         f.write(firmware.secrets_file("24:6F:28:00:00:02"))
     flags = ["g++", "-std=c++17", "-O1", "-fPIC", "-shared", "-Wall", "-Wextra",
              "-Wno-unused-parameter"]
-    subprocess.run(flags + [os.path.join(SITL_DIR, "world.cpp"), "-o", paths["world"]],
-                   check=True)
+    subprocess.run(flags + [os.path.join(SITL_DIR, "world.cpp"), "-o", paths["world"]], check=True)
     subprocess.run(flags + ["-I", os.path.join(SITL_DIR, "include"), "-I", out_dir, "-I",
                             os.path.join(FIRMWARE, "rock"), os.path.join(SITL_DIR, "sketch.cpp"),
                             os.path.join(FIRMWARE, "rock", "model_data.cc"), "-o",
@@ -130,8 +121,7 @@ class Sitl:
 
     def boot(self):
         """Loads a fresh copy of the sketch and starts it: setup() runs at the next run_until."""
-        # A new name every time: dlopen hands back an already loaded library of the same name,
-        # with its old state.
+        # a new name every time: dlopen hands back a loaded library of that name, old state and all
         copy = os.path.join(os.path.dirname(self.paths["sketch"]),
                             f"boot-{os.getpid()}-{next(_BOOTS)}.so")
         shutil.copy(self.paths["sketch"], copy)
@@ -149,9 +139,8 @@ class Sitl:
         return self.world.sitl_now()
 
     def run_until(self, t_us) -> str:
-        """Runs the sketch to world time t_us, serving its inferences; a panic reboots it (as the
-        chip's panic handler does). Returns "setup" once when setup() has just returned (the host
-        may line up its physics), else ""."""
+        """Runs the sketch to world time t_us, serving its inferences; a panic reboots it, as on the
+        chip. Returns "setup" once, just after setup() returns (to line up the physics), else ""."""
         while True:
             status = self.world.sitl_run_until(int(t_us))
             if status == 1:
@@ -182,9 +171,8 @@ class Sitl:
         return text
 
     def set_world(self, state, battery_v) -> np.ndarray:
-        """The sensors' truth: a robot.State (PyBullet's quaternion, world angular velocity).
-        Returns what the world's sensors now read, as float32: quaternion (w, x, y, z), body
-        angular velocity (u, v, w), motor angle, motor velocity (SENSORS names them)."""
+        """Sets the sensors' truth from a robot.State (PyBullet's quaternion, world angular
+        velocity); returns what they now read, as float32 in SENSORS' order (gyro in body frame)."""
         x, y, z, w = state.quat
         gyro_body = robot.rotation_matrix(state.quat).T @ np.asarray(state.angular)
         sensors = np.array([w, x, y, z, *gyro_body, state.motor_angle, state.motor_velocity],
@@ -204,8 +192,7 @@ class Sitl:
         self.world.sitl_radio_deliver(packet, len(packet), int(at_us))
 
     def telemetry(self) -> list:
-        """The robot's telemetry packets since last asked: (time_us, rock_core RockTelemetry
-        fields as a dict)."""
+        """The telemetry since last asked, as (time_us, rock_core's RockTelemetry as a dict)."""
         out, buffer, at = [], ctypes.create_string_buffer(64), ctypes.c_uint64()
         while (n := self.world.sitl_radio_take(buffer, 64, ctypes.byref(at))) > 0:
             out.append((at.value, parse_telemetry(buffer.raw[:n])))
@@ -228,9 +215,8 @@ def crc8(data) -> int:
 
 
 def pack_command(mode, stick, nonce, sequence) -> bytes:
-    """The station's version 2 command packet (rock_core.h, rock_pack_command): 17 bytes. stick:
-    the joystick's deflection vector (robot.stick; (0, 0) centred), each component clipped to
-    [-1, 1] as the int16 needs; the robot refuses one longer than full (rock_parse_command)."""
+    """The station's version 2 command packet (rock_core.h, rock_pack_command): 17 bytes. stick
+    (robot.stick) is clipped to [-1, 1] per int16; rock_parse_command refuses one past full."""
     sx, sy = (int(round(float(np.clip(v, -1, 1)) * 32767)) for v in stick)
     body = (b"RK\x02" + bytes([mode]) + sx.to_bytes(2, "little", signed=True)
             + sy.to_bytes(2, "little", signed=True) + (nonce % 2**32).to_bytes(4, "little")
@@ -251,12 +237,10 @@ def parse_telemetry(data: bytes) -> dict:
 
 
 class Station:
-    """The handheld station as station.ino behaves: a command (mode and stick) every period_ms
-    with the nonce last heard in telemetry and a sequence counting up; the radio loses a packet
-    with probability loss, delays each by delay_us, and replays an old one with probability
-    replay. silent stops it sending; fixed_mode, when set, is sent whatever the operator asks.
-    stick is the joystick's deflection vector (robot.stick), (0, 0) when centred; deliveries
-    lists (time_us, packet) of every packet delivered, replays included."""
+    """The handheld station as station.ino behaves: every period_ms a command (mode, stick) with the
+    nonce last heard and a rising sequence. The radio loses a packet with probability loss, delays
+    each by delay_us and replays an old one with probability replay. silent stops sending;
+    fixed_mode (if set) is sent whatever the operator asks; deliveries logs (time_us, packet)."""
 
     def __init__(self, period_ms=20, loss=0.0, delay_us=1000, replay=0.0, seed=0):
         self.period_us, self.loss, self.delay_us, self.replay = period_ms * 1000, loss, delay_us, \
@@ -293,15 +277,13 @@ class Station:
 def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, battery_v=None,
                hold=True, events=(), until=None) -> dict:
     """Boots the sketch and runs it against env (reset already) for seconds of world time after
-    setup() returned. operator(position_xy, t_s) -> (mode, stick), or None to keep them, is the
-    person at the station (stick: the joystick's deflection vector, robot.stick; (0, 0) centred);
-    battery_v(t_s) the pack's voltage (default 22.2 V); events a list of (t_s, function(sitl,
-    station)) applied once at t_s. With hold the robot is held still (no physics) until the
-    module first drives, and then released at the start of that control step.
-    until(t_s, state) -> True ends the run early. t_s counts from setup()'s return. Returns per
-    physics step: check_t_s, volts (the module's output, NaN coasting) and sensors (what the
-    world's sensors read then, SENSORS), and after the release t_s and position; the serial text
-    and start_us (world time of t_s = 0)."""
+    setup() returns (t_s = 0). Each physics step sets the sensors to the state at its start, runs
+    the sketch half a step on and drives the step with the module's output. operator(position_xy,
+    t_s) -> (mode, stick), or None to keep them, is the person at the station; battery_v(t_s) the
+    pack's voltage (default 22.2 V); events (t_s, function(sitl, station)) run once at t_s; hold
+    keeps the robot still until the control step in which the module first drives; until(t_s, state)
+    -> True ends early. Returns per physics step check_t_s, volts (NaN coasting), sensors (SENSORS),
+    after the release t_s and position; and serial, start_us (world time of t_s = 0)."""
     battery_v = battery_v or (lambda t_s: 22.2)
     dt_us = int(round(env.params.physics_dt_s * 1e6))
     period_us = int(round(env.params.control_period_s * 1e6))
