@@ -161,6 +161,7 @@ LOG_COLUMNS = ["iteration", "steps", "steps_per_s", "sim_steps_per_s", "mean_ret
 """One row per iteration. kl: mean KL of each minibatch's updated policy from the rollout's;
 clip_fraction: share of ratios outside [1 - clip, 1 + clip]; explained_variance: train.py's."""
 
+
 class Run:
     """A run's progress, checkpoint.pt and log.csv in config.run_dir (resumed if config.resume). In
     `with run:`, Ctrl-C or SIGTERM stops it after the iteration under way, so its checkpoint is
