@@ -1,10 +1,10 @@
 """The learning agent: its actor-critic network, the trained actor as a controller, and its
-checkpoints: saved, loaded safely, resumed and shipped.
+checkpoints: saved with their model_args, loaded safely (weights_only), resumed and shipped.
 
     python -c "import agent, rock; print(agent.load_policy()(rock.RockEnv().reset(seed=0)[0]))"
 
-A checkpoint is a dict of plain tensors and numbers loaded with weights_only (it cannot run code),
-with what rebuilds its network (nanoGPT's model_args) and its observation layout, checked on load.
+A checkpoint is a dict of plain tensors and numbers, so weights_only loading can never run code; it
+carries its network's sizes and the observation layout it was trained on, checked when it loads.
 """
 from dataclasses import asdict
 import csv
@@ -153,19 +153,16 @@ def ship(checkpoint, path=SHIPPED_POLICY) -> str:
     return path
 
 
-EARLY_ITERATIONS = 2
-"""Iterations after which the weights' digest and cpu.kernels() are kept, for a replay test."""
+EARLY_ITERATIONS = 2  # then the weights' digest and cpu.kernels() are kept, for a replay test
 LOG_COLUMNS = ["iteration", "steps", "steps_per_s", "sim_steps_per_s", "mean_return",
                "velocity_along_m_s", "policy_loss", "value_loss", "entropy", "kl", "clip_fraction",
                "explained_variance", "lr", "std", "elapsed_s"]
-"""One row per iteration. kl: mean KL of each minibatch's updated policy from the rollout's;
-clip_fraction: share of ratios outside [1 - clip, 1 + clip]; explained_variance: train.py's."""
+"""kl: mean minibatch KL from the rollout's policy; clip_fraction: share of |ratio - 1| > clip."""
 
 
 class Run:
-    """A run's progress, checkpoint.pt and log.csv in config.run_dir (resumed if config.resume). In
-    `with run:`, Ctrl-C or SIGTERM stops it after the iteration under way, so its checkpoint is
-    always an iteration's end, never mid-update; a second signal stops it at once."""
+    """A run's checkpoint.pt and log.csv in config.run_dir, resumed if config.resume. In `with run:`
+    Ctrl-C or SIGTERM stops it at the iteration's end and checkpoints there; twice: at once."""
 
     def __init__(self, config, extension, model, optimizer):
         self.config, self.extension = config, extension

@@ -3,10 +3,8 @@
     import cpu; cpu.pin()          # first, before numpy and torch load (scripts, notebooks, tests)
     python cpu.py -m pytest        # the tests on the kernels of a CPU without AVX2 (SECOND_KERNELS)
 
-A chaotic rollout amplifies a kernel's last bits, which depend on its instruction set, so a run
-replays bit for bit only on the same kernels. On an x86_64 CPU with AVX2 (or AVX-512), pin() holds
-MKL, ATen, oneDNN and numpy to their AVX2 kernels and lets idle OpenMP threads sleep instead of
-spinning; it must run before numpy and torch load (docs/RESULTS.md, "What replays bit for bit").
+Chaotic rollouts replay bit for bit only on the same kernels (last bits vary by instruction set): on
+x86_64 with AVX2 or AVX-512, pin() holds them to AVX2 (docs/RESULTS.md, "What replays bit for bit").
 """
 import os
 import platform
@@ -31,7 +29,7 @@ def has_avx2() -> bool:
 
 def pin():
     """Sets unset kernel variables (none if ROCK_KERNELS=native); RuntimeError after numpy/torch."""
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # idle OpenMP threads sleep, not spin
     if os.environ.get("ROCK_KERNELS") == "native":
         return
     if platform.machine().lower() not in ("x86_64", "amd64") or not has_avx2():

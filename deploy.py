@@ -4,9 +4,7 @@ and write the firmware's model array and config.
     python deploy.py policies/rock_policy.pt          # into runs/deploy/ (the repository untouched)
     python deploy.py policies/rock_policy.pt --ship          # into policies/ and firmware/
 
-The model is the actor with its clip to [-1, 1]; its 45 inputs share one int8 scale (all lie in
-[-1, 1], paper section II-B-2). What the firmware needs from it (quantisation, ops, arena) is read
-from the model, never copied by hand. TensorFlow (the deploy extra) loads only to convert.
+The clipped actor's 45 inputs share one int8 scale: all lie in [-1, 1] (paper section II-B-2).
 """
 import argparse
 import importlib.util
@@ -47,12 +45,11 @@ def _tflm():
 
 def rollout_observations(controller, episodes=4, seed=20_000,
                          terrains=("rough", "flat")) -> np.ndarray:
-    """Observations (N, 45) the controller meets in closed loop: what the int8 model will see on
-    the robot (each episode starts at rest and coasts its first 100 steps, as the authors' do)."""
+    """Observations (N, 45) met in closed loop: what the int8 model will see on the robot."""
     rows = []
     for k in range(episodes):
         env = rock.RockEnv(terrain=terrains[k % len(terrains)], randomize=True, coast_steps=100,
-                           coast_random_phase=False)
+                           coast_random_phase=False)  # each starts at rest, as the authors' do
         obs, _ = env.reset(seed=seed + k)
         if hasattr(controller, "reset"):
             controller.reset()
@@ -66,17 +63,15 @@ def rollout_observations(controller, episodes=4, seed=20_000,
 
 def equalize(weights, biases, calibration_obs, alpha=0.5):
     """Cross-layer equalisation for ReLU MLPs (after Nagel et al. 2019, "Data-free quantization"):
-    scale each hidden neuron's incoming weights and bias by 1/s and its outgoing weights by s, exact
-    as relu(x / s) = relu(x) / s for s > 0. With s = (r / r_max)^alpha, r the neuron's largest
-    activation on calibration_obs, small-range neurons use more of their layer's one int8 scale."""
+    s = (r / r_max)^alpha per hidden neuron: small ranges use more of the layer's one int8 scale."""
     weights, biases = [w.copy() for w in weights], [b.copy() for b in biases]  # w: (in, out)
     x = calibration_obs
     for k in range(len(weights) - 1):
         activation = np.maximum(x @ weights[k] + biases[k], 0.0)  # (N, out)
-        ranges = activation.max(axis=0)
+        ranges = activation.max(axis=0)  # r: each neuron's largest activation on calibration_obs
         s = np.where(ranges > 0, (np.maximum(ranges, 1e-12) / ranges.max()) ** alpha, 1.0)  # (out,)
-        weights[k], biases[k] = weights[k] / s, biases[k] / s
-        weights[k + 1] = weights[k + 1] * s[:, None]
+        weights[k], biases[k] = weights[k] / s, biases[k] / s  # exact as relu(x / s) = relu(x) / s
+        weights[k + 1] = weights[k + 1] * s[:, None]  # undoes the 1/s downstream (s > 0)
         x = activation / s
     return weights, biases
 
@@ -105,15 +100,14 @@ def _tf_actor(model: agent.ActorCritic, calibration_obs=None, alpha=0.0):
 
 
 def export_int8(policy, calibration_obs, path=None, per_channel=True, equalize_alpha=0.5) -> bytes:
-    """A full-integer model (int8 input, output and weights) calibrated on calibration_obs (N, 45),
-    its hidden layers first equalised (equalize(), exact in float) unless equalize_alpha is 0."""
+    """Full-integer model (int8 input, output and weights) calibrated on calibration_obs (N, 45)."""
     model = policy.model if isinstance(policy, agent.PolicyController) else policy
     if model.actor[0].in_features != robot.OBS_SIZE:
         raise ValueError(f"the policy takes {model.actor[0].in_features} observation values; "
                          f"robot.OBS_SPEC defines {robot.OBS_SIZE}")
     calibration_obs = check_observations(calibration_obs, "calibration_obs")
-    import tensorflow as tf
-    actor = _tf_actor(model, calibration_obs, equalize_alpha)
+    import tensorflow as tf  # the deploy extra, loaded only to convert
+    actor = _tf_actor(model, calibration_obs, equalize_alpha)  # equalize() first unless alpha is 0
     converter = tf.lite.TFLiteConverter.from_concrete_functions([actor.get_concrete_function()])
     converter.optimizations = [tf.lite.Optimize.DEFAULT]
     converter.representative_dataset = lambda: ([row[None]] for row in calibration_obs)
@@ -206,21 +200,19 @@ def action_errors(policy, int8: Int8Policy, obs) -> dict:
 
 
 def input_step_error(policy, int8: Int8Policy, obs) -> float:
-    """Largest change of the float policy's action when only its input is quantised to the model's
-    int8 input: the error no weight scheme removes (a policy too steep here needs retraining)."""
+    """Largest change of the float policy's action when only its input is int8-quantised."""
     obs = np.asarray(obs, np.float32)
-    zero = int8.input_zero_point
+    zero = int8.input_zero_point  # no weight scheme removes this: a steep policy needs retraining
     stepped = (quantize(obs, int8.input_scale, zero).astype(np.float32) - zero) * int8.input_scale
     return float(max(abs(policy(a)[0] - policy(b)[0]) for a, b in zip(obs, stepped)))
 
 
 def arena_bytes(model_bytes) -> int:
-    """The tensor arena (bytes) TFLM on this host uses for one inference (given a large arena): its
-    RecordingMicroAllocator's total, printed on the C stderr, read through a temporary file."""
-    int8 = Int8Policy(model_bytes, arena_size=1 << 20)
+    """Arena bytes one inference takes in this host's TFLM: its RecordingMicroAllocator's total."""
+    int8 = Int8Policy(model_bytes, arena_size=1 << 20)  # large, so nothing caps the use
     int8.invoke(np.zeros(robot.OBS_SIZE, np.int8))
     sys.stderr.flush()
-    saved = os.dup(2)
+    saved = os.dup(2)  # the total is printed on the C stderr: read it through a temporary file
     with tempfile.TemporaryFile(mode="w+") as captured:
         os.dup2(captured.fileno(), 2)
         try:
@@ -245,13 +237,12 @@ def host_inference_us(int8: Int8Policy, n=2000) -> float:
 
 def firmware_files(model_bytes, source="(bytes)", station_mac="FF:FF:FF:FF:FF:FF",
                    arena=None) -> dict:
-    """firmware.files of a model: its quantisation, ops and arena read from it, and the boot
-    self-test's expected outputs from the host's TFLM."""
+    """firmware.files of a model, its quantisation, ops and arena read from it."""
     int8 = Int8Policy(model_bytes)
     arena = arena or arena_bytes(model_bytes)
     ops = model_ops(model_bytes)
     tests = quantize(firmware.selftest_inputs(), int8.input_scale, int8.input_zero_point)  # (4, 45)
-    outputs = [int8.invoke(row) for row in tests]
+    outputs = [int8.invoke(row) for row in tests]  # the boot self-test's, from the host's TFLM
     return firmware.files(model_bytes, int8, ops, arena, tests, outputs, source, station_mac)
 
 
@@ -268,8 +259,7 @@ def write_firmware(model_bytes, out_dir=FIRMWARE_DIR, source="(bytes)",
 
 VARIANTS = {"per-tensor": (False, 0.0), "per-channel": (True, 0.0),
             "per-channel, equalised": (True, 0.5)}   # name -> (per_channel, equalize_alpha)
-SHIPPED_VARIANT = "per-channel, equalised"
-"""What main ships: the most accurate variant on the policies compared (docs/RESULTS.md)."""
+SHIPPED_VARIANT = "per-channel, equalised"  # what main ships: the most accurate (docs/RESULTS.md)
 
 
 def compare_variants(policy, calibration_obs, held_out_obs, variants=VARIANTS) -> dict:
@@ -288,8 +278,7 @@ def compare_variants(policy, calibration_obs, held_out_obs, variants=VARIANTS) -
 
 def main(checkpoint, station_mac="FF:FF:FF:FF:FF:FF", robot_mac=None, out_dir="runs/deploy",
          ship=False) -> dict:
-    """Export, check against MAX_ERROR on held-out observations, then write the model, its array and
-    the config (with robot_mac, rock_secrets.h too) together: in out_dir, or (ship) in the repo."""
+    """Export, check against MAX_ERROR on held-out observations, then write all files together."""
     firmware.parse_mac(station_mac)                      # every input checked before any work
     if robot_mac is not None:
         firmware.parse_mac(robot_mac, "robot_mac")

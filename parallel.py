@@ -2,9 +2,7 @@
 
     python -c "import parallel; print(parallel.VecRock([({}, 0), ({}, 1)], 2).observations())"
 
-Each worker process steps its share of the robots in turn, one pipe message a step (a process per
-robot, as in gymnasium's AsyncVectorEnv, is slower: examples/benchmark.py). A finished robot is
-reset at once and its last observation returned beside the new one, to bootstrap a cut-off episode.
+Each worker process steps its share of the robots in turn, one pipe message a step.
 """
 import multiprocessing as mp
 import signal
@@ -22,17 +20,17 @@ class Step(NamedTuple):
     reward: np.ndarray                # (N,)
     terminated: np.ndarray            # (N,) bool: the simulation failed (no bootstrap)
     truncated: np.ndarray             # (N,) bool: the time limit, not terminated (bootstrap)
-    final_obs: np.ndarray             # (N, 45) the observation each step ended on
+    final_obs: np.ndarray             # (N, 45) the observation each step ended on, to bootstrap
     along: np.ndarray                 # (N,) velocity along the command the action saw, m/s
     coasting: np.ndarray              # (N,) bool: the action was forced to 0
     finished_returns: list            # returns of the episodes that ended in this step
 
 
 def _worker(conn, env_specs):
-    """One simulation process: steps its robots in turn, resets finished ones, returns arrays."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)          # Ctrl-C is the trainer's to handle
+    """One process steps its robots in turn (one per robot is slower: examples/benchmark.py)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C is the trainer's to handle
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])     # blocked while it started
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])  # blocked until it was ignored
     envs = [rock.RockEnv(**task) for task, _ in env_specs]
     obs = [env.reset(seed=seed)[0] for env, (_, seed) in zip(envs, env_specs)]
     total = [0.0] * len(envs)
@@ -74,8 +72,7 @@ class VecRock:
         main = sys.modules["__main__"]
         hidden = {k: main.__dict__.pop(k) for k in ("__file__", "__spec__") if k in main.__dict__}
         main.__spec__ = None
-        # a terminal's Ctrl-C reaches a starting worker too: block SIGINT until it ignores it
-        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGINT])
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGINT])  # _worker unblocks it
         try:        # the workers need nothing of __main__: a script of notebook cells with no
             for share in self.shares:       # `if __name__ == "__main__"` is not run again in each
                 parent, child = context.Pipe()

@@ -3,14 +3,11 @@
     python recipe.py --warm-start-steps 200000 --imitation-coef 1 --run-dir runs/teacher
     python recipe.py --help              # the recipe's settings, then train.py's
 
-Read it as a diff against train.py, reached only through train.Extension: warm_start clones the
-teacher's actions (behaviour cloning) before PPO, and minibatch_loss adds imitation_coef x
-mean(w(s) (clip(actor mean) - teacher action)^2) on the rollout's states (behaviour-regularised
-PPO, like DAPG). The teacher is robot.projection_law with its jump at +-pi made a ramp: imitating
-the jump grows a slope too steep for int8 inputs (docs/DESIGN.md, docs/concepts/the_stick.md).
-A resume extended by a larger total_steps starts an imitation not yet begun at the same fraction
-of its new length; one that has begun goes on (the checkpoint keeps where, and the frozen copy).
-"""
+A diff against train.py through train.Extension: behaviour cloning before PPO, then imitation_coef x
+mean(w(s) (clip(actor mean) - teacher)^2) in its loss (behaviour-regularised PPO, like DAPG). The
+teacher's jump at +-pi is a ramp: imitating the jump grows a slope too steep for int8 inputs
+(docs/DESIGN.md, docs/concepts/the_stick.md). A resume extended by a larger total_steps starts an
+imitation not yet begun at the same fraction of its new length; one that has begun goes on."""
 from dataclasses import asdict, dataclass
 import argparse
 import copy
@@ -94,8 +91,7 @@ def imitation_weight(config: RecipeConfig, iteration: int, iterations: int,
     return config.imitation_coef
 
 
-COMMAND_COLUMNS = [robot.OBS_INDEX["command_x"], robot.OBS_INDEX["command_y"]]
-"""The observation's command: the stick vector, whose length chooses the gait."""
+COMMAND_COLUMNS = [robot.OBS_INDEX["command_x"], robot.OBS_INDEX["command_y"]]  # the stick vector
 
 
 def stick_weights(obs, full_stick=1.0) -> np.ndarray:

@@ -4,11 +4,9 @@ the projection angle (eq. 1-2), the reward, and the projection controller.
     python -c "import robot; print(robot.projection_angle([0, 0, 0, 1], [1, 0]))"
 
 Body frame (shell.py): z is the motor axis w, x is u, y is v; the motor angle q is the pendulum's
-angle from u about w (it points along cos(q) u + sin(q) v). Everything here is a pure function, to
-test by hand, paste into a notebook, run on the firmware's inputs; rock.py builds it in PyBullet.
-
-A controller (the trained policy, the int8 model) is any callable obs (45,) -> action (1,) in
-[-1, 1] with an optional reset(); the action is the target motor velocity / ACTION_SCALE_RAD_S.
+angle from u about w (it points along cos(q) u + sin(q) v). All pure functions: test by hand, paste
+into a notebook, run on the firmware's inputs; rock.py builds it in PyBullet. A controller (trained
+policy, int8 model) is any callable obs (45,) -> action (1,) in [-1, 1] with an optional reset().
 """
 from dataclasses import dataclass, field
 import math
@@ -21,8 +19,7 @@ import shell
 ACTION_SCALE_RAD_S = 21.0
 """An action of 1 is a target motor velocity of 21 rad/s (paper, section II-B-2)."""
 
-# paper Table 1: the 15 values of one step, in this order, each scaled then clipped to [-1, 1].
-OBS_SPEC = (
+OBS_SPEC = (  # paper Table 1: one step's 15 values in this order, scaled then clipped to [-1, 1]
     ("last_action", 1.0), ("command_x", 1.0), ("command_y", 1.0),
     ("quat_w", 1.0), ("quat_x", 1.0), ("quat_y", 1.0), ("quat_z", 1.0),
     ("gyro_w_rad_s", 1 / 24), ("gyro_u_rad_s", 1 / 12), ("gyro_v_rad_s", 1 / 12),
@@ -34,7 +31,6 @@ OBS_HISTORY = 3
 OBS_SIZE = len(OBS_SPEC) * OBS_HISTORY
 OBS_SCALES = np.array([scale for _, scale in OBS_SPEC])
 OBS_INDEX = {name: i for i, (name, _) in enumerate(OBS_SPEC)}       # name -> column, newest frame
-
 
 FIRMWARE_BUDGET_US = {
     "call": 1,                 # micros(), millis() and other short calls (est.)
@@ -50,8 +46,7 @@ FIRMWARE_BUDGET_US = {
     "radio_send": 50,          # esp_now_send queues the telemetry (est.)
     "boot": 300_000,           # reset to setup(): ROM, bootloader, the Arduino core (est.)
 }
-"""The firmware's timing budget, microseconds per call (firmware/README.md, "Timing budget"): the
-host-compiled sketch (firmware.sitl) advances its clock by these; firmware_delay_s uses them."""
+"""us per call (firmware/README.md, "Timing budget"): firmware.sitl advances its clock by these."""
 
 
 def firmware_delay_s(mode="projection", model_in="ram", budget=FIRMWARE_BUDGET_US) -> float:
@@ -104,8 +99,7 @@ class RockParams:
     physics_dt_s: float = 0.003
     """One physics step; control_period_s must be a whole number of them."""
     firmware_loop: bool = False
-    """Model the firmware's loop: the voltage law once per control step, from the motor speed read
-    at the step's start, applied action_delay_s later (False: the law at every physics step)."""
+    """Firmware loop: V from the step's start speed, action_delay_s late (False: V each substep)."""
     action_delay_s: float = FIRMWARE_DELAY_S
     """With firmware_loop, step start to the new voltage (FIRMWARE_DELAY_S); randomize: 0.5-2x."""
 
@@ -143,9 +137,8 @@ class TaskConfig:
     command_period_s: tuple = (3.0, 5.0)
     """The command is resampled after a uniform time in this range; None keeps it (set_command)."""
     command_mode: str = "direction"
-    """"direction": a random unit vector resampled every command_period_s (the authors');
-    "waypoints": towards a random target, recomputed every step, a new one within waypoint_radius_m;
-    "tape": tape_lookahead_m ahead on a random tape laid from the robot each command_period_s."""
+    """"direction" (the authors'): random every command_period_s; "waypoints": to random targets,
+    next within waypoint_radius_m; "tape": tape_lookahead_m ahead on a random tape laid as often."""
     waypoint_distance_m: tuple = (1.0, 3.0)
     waypoint_radius_m: float = 0.2
     tape_lookahead_m: float = 0.4
@@ -203,8 +196,7 @@ class State(NamedTuple):
 
 @dataclass(frozen=True)
 class JumpManeuver:
-    """The jump (paper III-B): aim the pendulum at start_angle_rad, volts for spin_s, then coast.
-    Defaults: the best of `python examples/jump.py --sweep`; generated into the firmware."""
+    """Jump (paper III-B): aim, spin up, coast; defaults: best of jump.py --sweep, in firmware."""
     volts: float = 15.0
     """Open-loop motor voltage during the spin-up (the model's whole range)."""
     spin_s: float = 0.36
@@ -254,10 +246,9 @@ def projection_angle(quat_xyzw, direction, motor_angle=None) -> float:
 
 def observation_frame(last_action, command, quat_xyzw, gyro_body_rad_s, motor_angle,
                       motor_velocity) -> np.ndarray:
-    """One frame of paper Table 1, scaled and clipped to [-1, 1], in OBS_SPEC order; it holds the
-    quaternion quat_xyzw as (w, x, y, z) with w >= 0 (q and -q are the same rotation)."""
+    """One frame of paper Table 1 in OBS_SPEC order, scaled, clipped to [-1, 1], with w >= 0."""
     x, y, z, w = quat_xyzw
-    if w < 0:
+    if w < 0:                                       # q and -q are the same rotation
         x, y, z, w = -x, -y, -z, -w
     theta = projection_angle(quat_xyzw, command)
     values = {"last_action": last_action, "command_x": command[0], "command_y": command[1],
@@ -281,8 +272,7 @@ def unit_command(direction) -> np.ndarray:
 STICK_DEAD_ZONE = 0.1
 """Smaller deflections are centred: action 0 (the authors' coasting, not a free-wheeling motor)."""
 STICK_PRECISE = 0.5
-"""The precise gait's deflection (for a policy trained with both gaits: the course kept as the
-projection controller keeps it). From the dead zone up to here the command's length is this."""
+"""The precise gait's deflection: a both-gaits policy keeps course as the projection controller."""
 STICK_FULL = 1.0
 """The fast gait's deflection: the authors' task, speed along the command."""
 
@@ -327,9 +317,8 @@ def quat_from_matrix(rotation) -> list:
 REWARD_WEIGHTS = {"direction": 100.0, "misalignment": -50.0, "regularise": 1.0, "action_rate": -1.0,
                   "motor_velocity_rate": -0.1, "keep_rolling": 3.0, "drift": 0.0, "heading": 0.0,
                   "cross_track": 0.0}
-"""The authors' reward weights (each term also times the control period) and three of ours (0: off):
-"drift", the sideways velocity averaged over DRIFT_TIME_S; "heading", the angle from the command to
-that average over pi (1 below HEADING_MIN_SPEED_M_S); "cross_track", metres off the tape."""
+"""The authors' reward weights, and ours (0: off): "drift", the mean sideways velocity; "heading",
+the mean velocity's angle from the command over pi; "cross_track", metres off the tape."""
 DRIFT_TIME_S = 0.5
 """Time constant of the velocity average of the drift term: longer than the shell's wobble."""
 HEADING_MIN_SPEED_M_S = 0.05
@@ -380,9 +369,8 @@ def projection_error(obs) -> np.ndarray:
 
 
 def projection_law(error, rate=0.0, kp=20.0, kd=0.0, ramp_rad=0.0):
-    """Projection controller action for angle errors e (any shape) and rates: (kp e + kd de/dt) /
-    ACTION_SCALE_RAD_S, clipped to [-1, 1]. ramp_rad > 0 (the recipe's teacher) makes the jump from
-    +1 to -1 at e = +-pi a ramp, |action| <= (pi - |e|) / ramp_rad, which a network can imitate."""
+    """Projection controller action (kp e + kd de/dt) / ACTION_SCALE_RAD_S in [-1, 1], e any shape;
+    ramp_rad > 0 (the recipe's teacher) makes its jump at e = +-pi a ramp a network can imitate."""
     action = np.clip((kp * error + kd * rate) / ACTION_SCALE_RAD_S, -1.0, 1.0)
     if ramp_rad > 0:
         action = np.sign(error) * np.minimum(np.abs(action), (np.pi - np.abs(error)) / ramp_rad)

@@ -2,9 +2,10 @@
 
     python -c "import rock; e = rock.RockEnv(coast_steps=0); e.reset(seed=0); print(e.step([1])[4])"
 
-robot.py is the robot on paper; here it is shell.py's shell as the base, the pendulum a link on a
-revolute joint about z through the origin (centre of mass pendulum_offset_m along its x, angle q),
-driven only by robot.motor_torque each physics step (PyBullet's joint motor off).
+The robot on paper is robot.py; here the shell of shell.py is the base body and the pendulum one
+link on a revolute joint about the motor axis (z), its centre of mass pendulum_offset_m along the
+link's x. The only actuator is the authors' motor model (robot.motor_torque), applied as a torque
+every physics step (drive); PyBullet's own joint motor is switched off.
 """
 from dataclasses import replace
 import math
@@ -20,12 +21,11 @@ import shell
 
 
 class RockEnv(gymnasium.Env):
-    """Observation: robot.OBS_SIZE values in [-1, 1] (robot.OBS_SPEC x OBS_HISTORY); action: target
-    motor velocity / 21 rad/s. Keyword arguments beyond params and task set TaskConfig fields."""
+    """Observation: robot.OBS_SIZE values in [-1, 1]; action: target motor velocity / 21 rad/s."""
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 83}
 
     def __init__(self, render_mode=None, params: robot.RockParams | None = None,
-                 task: robot.TaskConfig | None = None, **task_kw):
+                 task: robot.TaskConfig | None = None, **task_kw):  # task_kw: TaskConfig fields
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode={render_mode!r} must be None or one of "
                              f"{self.metadata['render_modes']}")
@@ -70,10 +70,9 @@ class RockEnv(gymnasium.Env):
             n = int(round(task.terrain_size_m / 0.1)) + 1
             heights = self.np_random.uniform(*task.terrain_height_m, size=(n, n))
             self.ground_offset_m = 0.5 * (heights.min() + heights.max())
-            first = self.terrain_shape is None
+            first = self.terrain_shape is None      # one height field, reused: new ones leak
             if first:
-                self.terrain_centre_m = self.ground_offset_m
-            # One height field, reused (new ones leak): shift heights to the centre PyBullet kept.
+                self.terrain_centre_m = self.ground_offset_m     # the centre PyBullet keeps
             shifted = heights if first else heights - self.ground_offset_m + self.terrain_centre_m
             reuse = {} if first else {"replaceHeightfieldIndex": self.terrain_shape}
             self.terrain_shape = p.createCollisionShape(
@@ -103,7 +102,7 @@ class RockEnv(gymnasium.Env):
             if prm.firmware_loop:             # drawn last: the other draws stay as they were
                 delay *= rng.uniform(0.5, 2.0)
         pendulum_com = np.array([prm.pendulum_offset_m, 0, 0]) + com_shift[1]
-        self.robot = p.createMultiBody(
+        self.robot = p.createMultiBody(  # the shell, and the pendulum on a revolute joint about z
             baseMass=mass[0], baseCollisionShapeIndex=self.shell_shape,
             baseVisualShapeIndex=self.shell_visual, baseInertialFramePosition=com_shift[0].tolist(),
             linkMasses=[mass[1]], linkCollisionShapeIndices=[-1], linkVisualShapeIndices=[-1],
@@ -114,7 +113,7 @@ class RockEnv(gymnasium.Env):
         p.changeDynamics(self.robot, -1, lateralFriction=friction, linearDamping=0.0,
                          angularDamping=0.0, localInertiaDiagonal=self.shell_inertia.tolist(),
                          physicsClientId=cid)
-        # Keep PyBullet's 100 rad/s joint-speed clamp: raised, it blew up (docs/DESIGN.md, jumping).
+        # Joint motor off, 100 rad/s clamp kept (raised, it blew up: docs/DESIGN.md, jumping).
         p.changeDynamics(self.robot, 0, jointDamping=0.0, linearDamping=0.0, angularDamping=0.0,
                          localInertiaDiagonal=[self.pendulum_inertia] * 3, physicsClientId=cid)
         p.setJointMotorControl2(self.robot, 0, p.VELOCITY_CONTROL, force=0.0, physicsClientId=cid)
@@ -122,13 +121,12 @@ class RockEnv(gymnasium.Env):
         self.com_shift_m = com_shift[0]
 
     def _random_pose(self, rng, position_xy, yaw=None):
-        """Lying on its side (motor axis horizontal), rolled randomly, leaned 0..max_lean about a
-        horizontal axis. yaw (rad) sets the rolling direction: motor axis (-sin yaw, cos yaw, 0)."""
+        """Random pose on its side, leaned 0..max_lean_deg; yaw (rad) sets the rolling direction."""
         roll = shell.rotation([0, 0, 1], rng.uniform(0, 2 * np.pi))
-        side = shell.rotation([1, 0, 0], -np.pi / 2) @ roll
+        side = shell.rotation([1, 0, 0], -np.pi / 2) @ roll  # on its side: motor axis horizontal
         yaw = rng.uniform(0, 2 * np.pi) if yaw is None else float(yaw)
-        heading = shell.rotation([0, 0, 1], yaw)
-        lean_axis = heading @ np.array([1.0, 0, 0])
+        heading = shell.rotation([0, 0, 1], yaw)            # motor axis (-sin yaw, cos yaw, 0)
+        lean_axis = heading @ np.array([1.0, 0, 0])         # horizontal
         lean = shell.rotation(lean_axis, np.radians(rng.uniform(0, self.task.max_lean_deg)))
         rotation = lean @ heading @ side
         lowest = -(self.collision_mesh.vertices @ rotation.T)[:, 2].min()
@@ -241,10 +239,9 @@ class RockEnv(gymnasium.Env):
             self.direction = robot.unit_command(self.waypoint - position_xy)
 
     def set_command(self, vector):
-        """The operator's stick (robot.stick(direction, deflection)), as robot.stick_command gives
-        it; in the dead zone the action is 0, the last command kept (docs/concepts/the_stick.md)."""
+        """The stick (robot.stick), as robot.stick_command reads it (docs/concepts/the_stick.md)."""
         command = robot.stick_command(vector)
-        self.centred = command is None
+        self.centred = command is None      # dead zone: action 0, the last command kept
         if command is not None:
             self.deflection = float(np.hypot(*command))
             self.direction = command / self.deflection
@@ -267,8 +264,7 @@ class RockEnv(gymnasium.Env):
         return np.concatenate(self.history).astype(np.float32)                      # (45,)
 
     def _info(self, terms, direction, deflection, coasting=False):
-        """"command" and "deflection": the unit direction and length the step's action saw;
-        "coasting": the action was forced to 0 (_coasting), so the policy's sample had no effect."""
+        """The unit direction and length the step's action saw; coasting: its sample did nothing."""
         s = self._state
         return {"reward_terms": terms, "command": direction.copy(), "deflection": deflection,
                 "position": np.array(s.position), "velocity": np.array(s.linear),

@@ -4,10 +4,8 @@
 
 Body frame (all modules): origin at the shell centre, on the motor axis, in the seam plane; z is the
 motor axis w (paper Fig. 3), z > 0 the "upper" half; x is u, toward its bulge; y = z cross x is v.
-
-The shape (paper section II-A-1): two identical hemispheres joined with a rotational offset (default
-180 deg), each with one bulged and one dented side. A point of the base ellipsoid (equatorial radius
-R, half-length H along z) at polar angle phi, azimuth psi is scaled radially by 1 + s(phi) a(psi):
+Shape (paper section II-A-1): two identical hemispheres at a rotational offset, each with a bulge
+and a dent; ellipsoid points at polar angle phi, azimuth psi scale radially by 1 + s(phi) a(psi):
   s(phi) = sin^2(2 phi)   vanishes with its slope at pole and seam: the halves meet smoothly;
   a(psi) = bulge (1 + cos psi)/2 - dent (1 - cos psi)/2   is +bulge on the +x side, -dent on the -x.
 The lower hemisphere uses a(psi - offset): the upper turned 180 deg about x, then `offset` about z.
@@ -144,14 +142,12 @@ def edge_counts(mesh: Mesh) -> dict:
 
 
 def _solid_properties(mesh: Mesh):
-    """Volume, first and second moments of the enclosed solid (unit density), by the divergence
-    theorem: each face and the origin form a signed tetrahedron with exact polynomial integrals."""
+    """Volume, first and second moments of the enclosed solid (unit density), exact."""
     a, b, c = (mesh.vertices[mesh.faces[:, k]] for k in range(3))                  # (M, 3) each
     det = np.einsum("ij,ij->i", a, np.cross(b, c))  # (M,) 6 x signed volume
-    volume = det.sum() / 6
+    volume = det.sum() / 6  # divergence theorem: a signed tetrahedron of each face and the origin
     first = (det[:, None] * (a + b + c)).sum(0) / 24                              # integral of x dV
-    # integral of x_i x_j over a tetrahedron with a corner at 0: det/120 (sum_k p_k p_k^T + s s^T)
-    s = a + b + c
+    s = a + b + c  # integral of x_i x_j over a tetrahedron at 0: det/120 (sum_k p_k p_k^T + s s^T)
     second = np.einsum("m,mi,mj->ij", det, a, a) + np.einsum("m,mi,mj->ij", det, b, b) \
         + np.einsum("m,mi,mj->ij", det, c, c) + np.einsum("m,mi,mj->ij", det, s, s)
     return volume, first, second / 120
@@ -168,12 +164,11 @@ def vertex_normals(mesh: Mesh) -> np.ndarray:
 
 
 def mass_properties(mesh: Mesh, mass_kg: float, thickness_m: float | None = None) -> dict:
-    """Volume (m^3), centroid (m) and inertia about the centroid (kg m^2) of a uniform solid of
-    mass_kg; with thickness_m, of a wall that thick inside the surface (outer solid minus inner)."""
+    """Volume (m^3), centroid (m), inertia about it (kg m^2) of a uniform solid of mass_kg."""
     if not (np.isfinite(mass_kg) and mass_kg > 0):
         raise ValueError(f"mass_kg={mass_kg!r} must be a positive number")
     volume, first, second = _solid_properties(mesh)
-    if thickness_m is not None:
+    if thickness_m is not None:     # a wall that thick inside the surface: outer solid minus inner
         if not (np.isfinite(thickness_m) and 0 < thickness_m < 0.5 * np.abs(mesh.vertices).max()):
             raise ValueError(f"thickness_m={thickness_m!r} must be in (0, half the shell's size)")
         inner = Mesh(mesh.vertices - thickness_m * vertex_normals(mesh), mesh.faces)
@@ -194,14 +189,12 @@ def rotation(axis, angle):
 
 def rolling_profile(mesh: Mesh, n: int = 180, step_deg: float = 0.05,
                     smooth_m: float | None = None) -> dict:
-    """Quasi-static roll of the shell on flat ground, one turn about its motor axis.
-
-    The motor axis starts horizontal along world y. At each roll angle alpha about it, the shell
-    tilts by beta about world x (the rolling direction) downhill from the last rest to the next
-    local minimum of centroid height, as a slowly rolling shell does. The ground is a soft minimum
-    of the vertex heights (width smooth_m, default 2.5 x the longest edge's sag edge^2 / 8 r), so
-    facets make no rests of their own. Returns roll_deg, tilt_deg (motor axis above horizontal),
-    centroid_height_m and contact_body_m (N, 3), the lowest vertex in the body frame."""
+    """Quasi-static roll on flat ground, one turn about the motor axis, which starts horizontal
+    along world y: at each roll angle alpha the shell tilts by beta about world x (the rolling
+    direction) downhill from the last rest to the next local minimum of centroid height, as a slow
+    roll does. The ground is a soft minimum of the vertex heights (width smooth_m, default 2.5 x the
+    longest edge's sag edge^2 / 8 r), so facets make no rests of their own. tilt_deg: the motor axis
+    above horizontal; contact_body_m (N, 3): the lowest vertex, body frame."""
     if not (isinstance(n, int) and n >= 8):
         raise ValueError(f"n={n!r} must be an integer >= 8")
     volume, first, _ = _solid_properties(mesh)

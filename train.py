@@ -112,8 +112,7 @@ class TrainConfig:
 
 
 def compute_gae(rewards, values, next_values, terminated, truncated, gamma, lam):
-    """Advantages and returns over a rollout; all arrays (T, N). next_values[t] is V(s_{t+1}): the
-    cut-off state's value where the time limit ended an episode, ignored where it terminated:
+    """Advantages and returns (T, N); next_values[t] = V(s_{t+1}), the cut-off state's if truncated:
         delta_t = r_t + gamma (1 - terminated_t) V(s_{t+1}) - V(s_t)
         A_t     = delta_t + gamma lam (1 - d_t) A_{t+1}        (d_t = terminated_t or truncated_t)
         R_t     = A_t + V(s_t)"""
@@ -134,14 +133,12 @@ def gaussian_log_prob(actions, mean, log_std):
 
 def ppo_loss(mean, log_std, value, actions, old_log_prob, advantages, returns, acted, clip,
              value_coef, entropy_coef):
-    """PPO's loss on one minibatch, (loss, parts): the clipped surrogate over samples that acted
-    (a coasting step's forced 0 earns no credit), the critic's error on all, the entropy bonus."""
+    """(loss, parts): clipped surrogate over acted samples, value error over all, entropy bonus."""
     ratio = torch.exp(gaussian_log_prob(actions, mean, log_std) - old_log_prob)          # (B,)
     clipped = torch.min(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages)  # ex. 13
-    share = acted / acted.sum().clamp(min=1.0)                       # (B,): a mean over acted ones
+    share = acted / acted.sum().clamp(min=1.0)  # (B,): acted only; a coasting 0 earns no credit
     surrogate = -(clipped * share).sum()
-    # No value clipping: the PPO studies found it does not help (Engstrom 2020, Andrychowicz 2021).
-    value_loss = ((value - returns) ** 2).mean()
+    value_loss = ((value - returns) ** 2).mean()  # unclipped, per Engstrom 2020, Andrychowicz 2021
     entropy = (0.5 + 0.5 * math.log(2 * math.pi) + log_std).sum()
     loss = surrogate + value_coef * value_loss - entropy_coef * entropy
     with torch.no_grad():
@@ -151,24 +148,14 @@ def ppo_loss(mean, log_std, value, actions, old_log_prob, advantages, returns, a
 
 
 class Extension:
-    """The seam through which a recipe adds to PPO; this base class is plain PPO. warm_start runs
-    before a fresh run and returns (obs, steps used); minibatch_loss returns the loss to minimise;
-    a checkpoint keeps settings() and state_dict(), which load_state_dict puts back on resume."""
-
-    def warm_start(self, model, envs, obs, config) -> tuple:
-        return obs, 0
-
-    def minibatch_loss(self, model, loss, mean, batch: dict, iteration, iterations):
-        return loss
-
-    def settings(self) -> dict:
-        return {}
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state: dict, model):
-        pass
+    """The seam through which a recipe adds to PPO; this base is plain PPO. warm_start runs before
+    a fresh run's first iteration and returns (obs, steps used); minibatch_loss returns the loss to
+    minimise; a checkpoint keeps settings() and state_dict(), which load_state_dict() puts back."""
+    def warm_start(self, model, envs, obs, config) -> tuple: return obs, 0
+    def minibatch_loss(self, model, loss, mean, batch, iteration, iterations): return loss
+    def settings(self) -> dict: return {}
+    def state_dict(self) -> dict: return {}
+    def load_state_dict(self, state: dict, model): pass
 
 
 def robot_specs(config: TrainConfig, seed_offset: int = 0) -> list:
@@ -205,10 +192,9 @@ def collect_rollout(model, envs, obs, steps):
                 final = torch.as_tensor(step.final_obs)
                 buf["next_values"][t] = model.critic(final).squeeze(-1).numpy()
             obs = step.obs
-        # V(s_{t+1}): the next step's value, or where an episode ended the final state's (above)
         ended = np.maximum(buf["terminated"], buf["truncated"]) > 0
         last = model.critic(torch.as_tensor(obs)).squeeze(-1).numpy()[None]
-        following = np.concatenate([buf["values"][1:], last])
+        following = np.concatenate([buf["values"][1:], last])  # V(s_{t+1}) unless an episode ended
         buf["next_values"] = np.where(ended, buf["next_values"], following)
     return buf, obs, finished_returns
 

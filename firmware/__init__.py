@@ -1,10 +1,8 @@
 """The firmware's Python side: its generated files as text (the config header, the model as a C
 array, the pairing secrets), importable without the deploy extra; firmware.sitl runs the sketch.
+What the firmware needs from robot.py and the model is generated, never copied; first lines say so.
 
     python -c "import firmware; print(firmware.secrets_file('24:6F:28:AA:BB:CC'))"
-
-deploy.firmware_files passes a model's quantisation, ops and arena here. What the firmware needs
-from robot.py and the model is generated, never copied by hand; each file's first line says so.
 """
 import math
 import os
@@ -49,9 +47,8 @@ def selftest_inputs(count=4) -> np.ndarray:
 
 
 def files(model_bytes, int8, ops, arena, tests, outputs, source="(bytes)",
-          station_mac="FF:FF:FF:FF:FF:FF") -> dict:
-    """path under firmware/ -> text: rock/model_data.cc (the model as a C array) and rock_config.h
-    (observation, quantisation, ops, arena, boot self-test, motor, controller, stick, jump)."""
+          station_mac="FF:FF:FF:FF:FF:FF") -> dict:  # called by deploy.firmware_files
+    """path under firmware/ -> text: rock_config.h and rock/model_data.cc, the model's C array."""
     mac = parse_mac(station_mac)
     unknown = [op for op in ops if op not in RESOLVER_CALLS]
     if unknown:
@@ -108,11 +105,10 @@ def files(model_bytes, int8, ops, arena, tests, outputs, source="(bytes)",
 
 
 def secrets_file(robot_mac, existing=None) -> str:
-    """rock_secrets.h: the ESP-NOW keys and the robot's MAC for the station. An existing file's keys
-    are kept: new ones would unpair a robot and station already flashed."""
+    """rock_secrets.h: the ESP-NOW keys and the robot's MAC for the station."""
     mac = parse_mac(robot_mac, "robot_mac")
     keys = {name: secrets.token_bytes(16) for name in ("ROCK_ESPNOW_PMK", "ROCK_ESPNOW_LMK")}
-    for name in keys:
+    for name in keys:  # keep an existing file's keys: new ones unpair a flashed robot and station
         found = re.search(rf"#define {name} \{{([^}}]*)\}}", existing or "")
         if found:
             keys[name] = bytes(int(v, 16) for v in found.group(1).split(","))

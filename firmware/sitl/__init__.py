@@ -4,10 +4,9 @@ the stand-ins of firmware/sitl/include, steering the simulated robot (rock.RockE
     python -c "from firmware import sitl; s = sitl.Sitl(); s.boot(); s.run_until(2e6); \
 print(s.serial())"
 
-The sketch runs as a coroutine in world.cpp, whose time is virtual: each call it makes costs its
-entry of robot.FIRMWARE_BUDGET_US. The world keeps what outlives a reboot (motor module, BNO085,
-radio); each boot loads a fresh copy of the sketch, so setup() starts from fresh file-scope state.
-Inference runs in the host's TFLite Micro (the microcontroller's kernels); one Sitl per process.
+The sketch runs as a coroutine in world.cpp on virtual time: each call it makes costs its entry of
+robot.FIRMWARE_BUDGET_US. The world keeps what outlives a reboot (motor module, BNO085, radio);
+each boot loads a fresh copy of the sketch; inference runs in the host's TFLite Micro.
 """
 import ctypes
 import hashlib
@@ -46,28 +45,25 @@ def _sources():
 
 def build(out_dir=None) -> dict:
     """Compiles world.so and sketch.so (rock.ino as committed) with g++ into out_dir (default: a
-    temporary folder named by the sources' hash, reused while they are unchanged). The build folder
-    pairs the sketch with STATION_MAC: a patched rock_config.h, a rock_secrets.h of random keys and
-    a copy of rock_core.h, whose #include "rock_config.h" then finds the patched one beside it."""
+    temporary folder named by the sources' hash), the sketch paired with STATION_MAC."""
     if shutil.which("g++") is None:
         raise RuntimeError("sitl.build needs g++ on the PATH")
     digest = hashlib.sha256(b"".join(open(f, "rb").read() for f in _sources())).hexdigest()[:12]
     out_dir = out_dir or os.path.join(tempfile.gettempdir(), f"rock-sitl-{digest}")
     paths = {"world": os.path.join(out_dir, "world.so"),
              "sketch": os.path.join(out_dir, "sketch.so")}
-    if all(os.path.exists(p) for p in paths.values()):
+    if all(os.path.exists(p) for p in paths.values()):  # reused while the sources are unchanged
         return paths
     os.makedirs(out_dir, exist_ok=True)
     core = os.path.join(FIRMWARE, "libraries", "rock_core", "src")
-    shutil.copy(os.path.join(core, "rock_core.h"), out_dir)
+    shutil.copy(os.path.join(core, "rock_core.h"), out_dir)  # its #include finds the patched config
     mac = ", ".join(f"0x{b:02X}" for b in firmware.parse_mac(STATION_MAC))
     config = open(os.path.join(core, "rock_config.h")).read().split("\n")
-    config = [f"static const uint8_t ROCK_STATION_MAC[6] = {{{mac}}};"
-              if line.startswith("static const uint8_t ROCK_STATION_MAC") else line
-              for line in config]
+    config = [f"static const uint8_t ROCK_STATION_MAC[6] = {{{mac}}};" if line.startswith(
+              "static const uint8_t ROCK_STATION_MAC") else line for line in config]
     with open(os.path.join(out_dir, "rock_config.h"), "w") as f:
         f.write("\n".join(config))
-    with open(os.path.join(out_dir, "rock_secrets.h"), "w") as f:
+    with open(os.path.join(out_dir, "rock_secrets.h"), "w") as f:  # of random keys
         f.write(firmware.secrets_file("24:6F:28:00:00:02"))
     flags = ["g++", "-std=c++17", "-O1", "-fPIC", "-shared", "-Wall", "-Wextra",
              "-Wno-unused-parameter"]
@@ -80,10 +76,9 @@ def build(out_dir=None) -> dict:
 
 
 class Sitl:
-    """The world and the sketch in it. set() names a fault or setting (world.cpp, sitl_set):
-    imu_present, imu_quantize, imu_anchor_us, imu_nack_from_us / _until_us, imu_stall_from_us /
-    _until_us, imu_reset_at_us, stretch_at_us with stretch_us, hang_at_us, motor_latency_us,
-    motor_reset; times are world microseconds, -1 is never."""
+    """The world and the sketch in it; set() takes world.cpp's sitl_set settings: imu_present,
+    imu_quantize, imu_anchor_us, imu_nack_from_us / _until_us, imu_stall_from_us / _until_us,
+    imu_reset_at_us, stretch_at_us with stretch_us, hang_at_us, motor_latency_us, motor_reset."""
 
     def __init__(self, budget=None, build_dir=None):
         import deploy
@@ -112,17 +107,16 @@ class Sitl:
             raise ValueError(f"the budget has {sorted(budget)}; world.h costs {sorted(names)}")
         for k, name in enumerate(names):
             w.sitl_set_cost(k, int(budget[name]))
-        self.models, self.int8 = {}, deploy.Int8Policy
+        self.models, self.int8 = {}, deploy.Int8Policy  # TFLM: the microcontroller's kernels
         self.boots, self.panics, self.text, self.inferences = 0, [], "", []
 
-    def set(self, name, value):
+    def set(self, name, value):  # times in world microseconds, -1 is never
         if not self.world.sitl_set(name.encode(), float(value)):
             raise ValueError(f"unknown SITL setting {name!r} (see Sitl's docstring)")
 
     def boot(self):
         """Loads a fresh copy of the sketch and starts it: setup() runs at the next run_until."""
-        # a new name every time: dlopen hands back a loaded library of that name, old state and all
-        copy = os.path.join(os.path.dirname(self.paths["sketch"]),
+        copy = os.path.join(os.path.dirname(self.paths["sketch"]),  # dlopen reuses a name's state
                             f"boot-{os.getpid()}-{next(_BOOTS)}.so")
         shutil.copy(self.paths["sketch"], copy)
         self.sketch = ctypes.CDLL(copy)
@@ -139,17 +133,16 @@ class Sitl:
         return self.world.sitl_now()
 
     def run_until(self, t_us) -> str:
-        """Runs the sketch to world time t_us, serving its inferences; a panic reboots it, as on the
-        chip. Returns "setup" once, just after setup() returns (to line up the physics), else ""."""
+        """Runs the sketch to world time t_us, serving inferences; "setup" after setup(), or ""."""
         while True:
             status = self.world.sitl_run_until(int(t_us))
             if status == 1:
                 self._infer()
-            elif status == 2:
+            elif status == 2:  # a panic reboots the sketch, as on the chip
                 self.panics.append((self.now_us(), self.world.sitl_text(b"panic").decode()))
                 self.text += self.serial()
                 self.boot()
-            elif status == 3:
+            elif status == 3:  # once, just after setup() returns: to line up the physics
                 return "setup"
             else:
                 return ""
@@ -171,10 +164,9 @@ class Sitl:
         return text
 
     def set_world(self, state, battery_v) -> np.ndarray:
-        """Sets the sensors' truth from a robot.State (PyBullet's quaternion, world angular
-        velocity); returns what they now read, as float32 in SENSORS' order (gyro in body frame)."""
-        x, y, z, w = state.quat
-        gyro_body = robot.rotation_matrix(state.quat).T @ np.asarray(state.angular)
+        """Sets sensor truth from a robot.State; returns the reading (float32, SENSORS' order)."""
+        x, y, z, w = state.quat  # PyBullet's order
+        gyro_body = robot.rotation_matrix(state.quat).T @ np.asarray(state.angular)  # world -> body
         sensors = np.array([w, x, y, z, *gyro_body, state.motor_angle, state.motor_velocity],
                            dtype=np.float32)
         values = [float(v) for v in sensors]
@@ -215,9 +207,8 @@ def crc8(data) -> int:
 
 
 def pack_command(mode, stick, nonce, sequence) -> bytes:
-    """The station's version 2 command packet (rock_core.h, rock_pack_command): 17 bytes. stick
-    (robot.stick) is clipped to [-1, 1] per int16; rock_parse_command refuses one past full."""
-    sx, sy = (int(round(float(np.clip(v, -1, 1)) * 32767)) for v in stick)
+    """The station's version 2 command packet (rock_core.h, rock_pack_command): 17 bytes."""
+    sx, sy = (int(round(float(np.clip(v, -1, 1)) * 32767)) for v in stick)  # robot refuses > full
     body = (b"RK\x02" + bytes([mode]) + sx.to_bytes(2, "little", signed=True)
             + sy.to_bytes(2, "little", signed=True) + (nonce % 2**32).to_bytes(4, "little")
             + (sequence % 2**32).to_bytes(4, "little"))
@@ -238,9 +229,8 @@ def parse_telemetry(data: bytes) -> dict:
 
 class Station:
     """The handheld station as station.ino behaves: every period_ms a command (mode, stick) with the
-    nonce last heard and a rising sequence. The radio loses a packet with probability loss, delays
-    each by delay_us and replays an old one with probability replay. silent stops sending;
-    fixed_mode (if set) is sent whatever the operator asks; deliveries logs (time_us, packet)."""
+    nonce last heard and a rising sequence, lost with probability loss, delayed by delay_us, an old
+    one replayed with probability replay. silent stops sending; fixed_mode, if set, beats mode."""
 
     def __init__(self, period_ms=20, loss=0.0, delay_us=1000, replay=0.0, seed=0):
         self.period_us, self.loss, self.delay_us, self.replay = period_ms * 1000, loss, delay_us, \
@@ -249,7 +239,7 @@ class Station:
         self.nonce, self.sequence, self.next_us, self.sent = 0, 0, 0, []
         self.mode, self.stick, self.silent, self.fixed_mode = STOP, (1.0, 0.0), False, None
         self.last_delivery_us, self.heard = None, []     # heard: (time_us, telemetry) packets
-        self.deliveries = []
+        self.deliveries = []  # (time_us, packet) as delivered
 
     def tick(self, sitl: Sitl, now_us):
         for at, fields in sitl.telemetry():
@@ -277,14 +267,12 @@ class Station:
 def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, battery_v=None,
                hold=True, events=(), until=None) -> dict:
     """Boots the sketch and runs it against env (reset already) for seconds of world time after
-    setup() returns (t_s = 0). Each physics step sets the sensors to the state at its start, runs
-    the sketch half a step on and drives the step with the module's output. operator(position_xy,
-    t_s) -> (mode, stick), or None to keep them, is the person at the station; battery_v(t_s) the
-    pack's voltage (default 22.2 V); events (t_s, function(sitl, station)) run once at t_s; hold
-    keeps the robot still until the control step in which the module first drives; until(t_s, state)
-    -> True ends early. Returns per physics step check_t_s, volts (NaN coasting), sensors (SENSORS),
-    after the release t_s and position; and serial, start_us (world time of t_s = 0)."""
-    battery_v = battery_v or (lambda t_s: 22.2)
+    setup() returns (t_s = 0). operator(position_xy, t_s) -> (mode, stick) or None is the person at
+    the station, battery_v(t_s) the pack's voltage; events (t_s, function(sitl, station)) run once
+    at t_s; hold keeps the robot still until the module first drives; until(t_s, state) -> True ends
+    early. Returns per physics step check_t_s, volts (NaN coasting), sensors (SENSORS), after the
+    release t_s and position; and serial, start_us."""
+    battery_v = battery_v or (lambda t_s: 22.2)  # volts
     dt_us = int(round(env.params.physics_dt_s * 1e6))
     period_us = int(round(env.params.control_period_s * 1e6))
     sitl.boot()
@@ -292,7 +280,7 @@ def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, batter
     sitl.set_world(state, battery_v(0.0))
     while sitl.run_until(sitl.now_us() + 1000) != "setup":
         station.tick(sitl, sitl.now_us())
-    start = sitl.now_us()
+    start = sitl.now_us()  # start_us: the world time of t_s = 0
     sitl.set("imu_anchor_us", start)        # reports on the steps' grid, as the simulator sees
     pending = sorted(events, key=lambda e: e[0])
     held, released = [], not hold
@@ -308,8 +296,8 @@ def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, batter
             if command is not None:
                 station.mode, station.stick = command
         station.tick(sitl, t_k)
-        log["sensors"].append(sitl.set_world(state, battery_v(t_s)))
-        sitl.run_until(t_k + dt_us // 2)
+        log["sensors"].append(sitl.set_world(state, battery_v(t_s)))  # the step's start state
+        sitl.run_until(t_k + dt_us // 2)  # half a step on; the module's output then drives the step
         volts = sitl.motor()
         log["check_t_s"].append(t_s)
         log["volts"].append(np.nan if volts is None else volts)
