@@ -28,7 +28,7 @@ def has_avx2() -> bool:
 
 
 def pin():
-    """Sets unset kernel variables (none if ROCK_KERNELS=native); RuntimeError after numpy/torch."""
+    """Sets unset kernel variables (not if ROCK_KERNELS=native); numpy, torch read them on load."""
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # idle OpenMP threads sleep, not spin
     if os.environ.get("ROCK_KERNELS") == "native":
         return

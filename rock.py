@@ -71,8 +71,8 @@ class RockEnv(gymnasium.Env):
             heights = self.np_random.uniform(*task.terrain_height_m, size=(n, n))
             self.ground_offset_m = 0.5 * (heights.min() + heights.max())
             first = self.terrain_shape is None      # one height field, reused: new ones leak
-            if first:
-                self.terrain_centre_m = self.ground_offset_m     # the centre PyBullet keeps
+            if first:     # PyBullet keeps a field centred on its first heights' mid-range: shift
+                self.terrain_centre_m = self.ground_offset_m     # the new heights to that centre
             shifted = heights if first else heights - self.ground_offset_m + self.terrain_centre_m
             reuse = {} if first else {"replaceHeightfieldIndex": self.terrain_shape}
             self.terrain_shape = p.createCollisionShape(
@@ -113,7 +113,7 @@ class RockEnv(gymnasium.Env):
         p.changeDynamics(self.robot, -1, lateralFriction=friction, linearDamping=0.0,
                          angularDamping=0.0, localInertiaDiagonal=self.shell_inertia.tolist(),
                          physicsClientId=cid)
-        # Joint motor off, 100 rad/s clamp kept (raised, it blew up: docs/DESIGN.md, jumping).
+        # PyBullet's joint-speed clamp (100 rad/s) is kept: docs/DESIGN.md, jumping, says why.
         p.changeDynamics(self.robot, 0, jointDamping=0.0, linearDamping=0.0, angularDamping=0.0,
                          localInertiaDiagonal=[self.pendulum_inertia] * 3, physicsClientId=cid)
         p.setJointMotorControl2(self.robot, 0, p.VELOCITY_CONTROL, force=0.0, physicsClientId=cid)

@@ -138,7 +138,8 @@ def ppo_loss(mean, log_std, value, actions, old_log_prob, advantages, returns, a
     clipped = torch.min(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages)  # ex. 13
     share = acted / acted.sum().clamp(min=1.0)  # (B,): acted only; a coasting 0 earns no credit
     surrogate = -(clipped * share).sum()
-    value_loss = ((value - returns) ** 2).mean()  # unclipped, per Engstrom 2020, Andrychowicz 2021
+    # every sample, coasting ones too: they still show what a state is worth
+    value_loss = ((value - returns) ** 2).mean()  # unclipped: Engstrom 2020, Andrychowicz 2021
     entropy = (0.5 + 0.5 * math.log(2 * math.pi) + log_std).sum()
     loss = surrogate + value_coef * value_loss - entropy_coef * entropy
     with torch.no_grad():

@@ -15,6 +15,8 @@ import subprocess
 import sys
 import tempfile
 
+if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
+    import cpu; cpu.pin()  # noqa: E702
 import cpu
 import examples
 

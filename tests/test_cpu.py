@@ -35,7 +35,7 @@ def test_every_script_pins_before_numpy_or_torch_and_no_module_pins_on_import():
         if 'if __name__ == "__main__"' not in source:
             continue
         names = top_level_imports(path)
-        heavy = [k for k, name in enumerate(names) if name in HEAVY or name in LIBRARY]
+        heavy = [k for k, name in enumerate(names) if name in HEAVY + LIBRARY + ("examples",)]
         if heavy and ("cpu.pin" not in names or names.index("cpu.pin") > heavy[0]):
             late.append(os.path.relpath(path, ROOT))
     for name in LIBRARY:

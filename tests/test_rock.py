@@ -284,8 +284,12 @@ def test_cross_track_by_hand():
 
 def test_smoke_benchmark():
     from examples import benchmark
-    result = benchmark.run(steps=50, terrains=("flat",))
-    assert result["flat"]["env_steps_per_s"] > 0
+    import train
+    config = train.TrainConfig(num_envs=2, steps_per_env=8, num_workers=1, minibatches=2)
+    result = benchmark.run(config, processes=1)
+    assert result["rollout_s"] > 0 and result["limit_steps_per_s"] > 0
+    assert 0 < result["fraction_of_limit"]
+    assert result["rollout_parts_s"]["physics (stepSimulation, per worker)"] > 0
 
 
 def test_smoke_projection_demo(tmp_path):

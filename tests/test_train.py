@@ -8,7 +8,6 @@ import pytest
 import torch
 
 import agent
-import parallel
 import robot
 import rock
 import train

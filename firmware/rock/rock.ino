@@ -1,7 +1,7 @@
 // rock.ino: ROCK's firmware for the Seeed XIAO ESP32S3 (Arduino framework, board package "esp32
 // by Espressif"). Every control period (ROCK_CONTROL_PERIOD_US, 12 ms, the simulator's) it asks the
 // Vertiq module for velocity, angle and battery voltage, drains the BNO085 while the module
-// answers, builds the observation (rock_core.h, proven equal to rock.py by tests/test_firmware.py),
+// answers, builds the observation (rock_core.h, equal to robot.py by tests/test_firmware.py),
 // runs the int8 policy or the projection controller, and commands the motor voltage with the
 // simulator's velocity loop. The safety rules (radio watchdog, stale sensors, battery cutoff,
 // replayed packets, jump abort, step schedule) are rock_core.h's pure functions, played along a

@@ -281,7 +281,7 @@ void world_infer(const void* model, const int8_t* input, int8_t* output) {
 }
 }
 
-// The host's side (sitl.py, through ctypes).
+// The host's side (firmware/sitl/__init__.py, through ctypes).
 extern "C" {
 const char* sitl_cost_name(int k) {
   static const char* names[] = {
@@ -394,7 +394,7 @@ const char* sitl_text(const char* which) {
   return out.c_str();
 }
 
-// Faults and settings by name, times in world microseconds (sitl.Sitl.fault documents them).
+// Faults and settings by name, times in world microseconds (sitl.Sitl documents them).
 int sitl_set(const char* name, double value) {
   const uint64_t t = value < 0 ? ~0ull : (uint64_t)value;
   const std::string n = name;

@@ -1,6 +1,6 @@
 // rock_core.h (an Arduino library: firmware/libraries/rock_core): what the robot computes, in plain
 // C++ with no Arduino includes, shared by both sketches and the host tests. tests/test_firmware.py
-// compiles it with g++ and compares the observation with rock.py on random states;
+// compiles it with g++ and compares the observation with robot.py on random states;
 // tests/test_firmware_safety.py drives the safety rules (radio watchdog, stale sensors, battery
 // cutoff, replayed packets, jump abort, step schedule) along a timeline. Every function here takes
 // the time as an argument, so that a test can play any timeline.
@@ -17,7 +17,7 @@
 #endif
 #endif
 
-// What the sensors give one control step. The body frame is rock.py's: x = u, y = v, z = w (motor
+// What the sensors give one control step. The body frame is shell.py's: x = u, y = v, z = w (motor
 // axis).
 struct RockState {
   float last_action;       // the action applied last step, [-1, 1]
