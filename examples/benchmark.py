@@ -5,13 +5,14 @@
 
 One iteration of train.py at its defaults (32 robots, half rough, half flat, 64 steps each) is
 timed as train() runs it: the rollout through parallel.VecRock, GAE and the update. The rollout is
-then taken apart on the same robots in this process: the policy's forward passes, RockEnv.step,
-and inside it the physics alone, found by replaying the rollout's own motor torques through
-stepSimulation (the moving robot's contacts, not a resting one's); what the workers' share of
-those leaves of the rollout's wall time is the pipes and the waiting. The physical limit is that
-replay in as many processes as there are cores: the rollout's throughput as a fraction of it is
-what the Python around the physics, the pipes and the policy cost. Run it on an otherwise idle
-machine; the figures are wall times.
+then taken apart on the same robots: the same steps are recorded in this process (the policy's
+forward passes timed, each action and each motor torque kept), then replayed in as many
+processes as the workers, split as they split the robots and started together: RockEnv.step with
+the recorded actions (the robots' whole step, no pipes), and the physics alone, the recorded
+torques through stepSimulation (the moving robot's contacts, not a resting one's). The rollout's
+wall time less those is the pipes and the waiting. The physical limit is the physics replay in as
+many processes as there are cores: the rollout's throughput as a fraction of it is what the
+Python around the physics, the pipes and the policy cost. Run it on an otherwise idle machine.
 """
 import multiprocessing
 import os
@@ -34,11 +35,11 @@ import train
 
 def record_rollout(config: train.TrainConfig, model, steps) -> dict:
     """config's robots stepped in this process by model's stochastic policy for steps: the time in
-    the policy's forward passes and in RockEnv.step, and each robot's motor torque at every physics
-    step (what the replay applies)."""
+    the policy's forward passes, and each robot's actions and motor torques (what the replays
+    apply)."""
     specs = train.robot_specs(config)
     envs = [rock.RockEnv(**task) for task, _ in specs]
-    torques = [[] for _ in envs]
+    torques, actions = [[] for _ in envs], np.zeros((steps, len(envs), 1), np.float32)
     for env, log in zip(envs, torques):
         drive = env.drive                    # the one actuator, wrapped to record its torques
 
@@ -46,112 +47,121 @@ def record_rollout(config: train.TrainConfig, model, steps) -> dict:
             drive(lambda w: log.append(torque_at(w)) or log[-1], substeps)
         env.drive = recorded
     obs = np.stack([env.reset(seed=seed)[0] for env, (_, seed) in zip(envs, specs)])
-    policy_s = env_s = 0.0
+    policy_s = 0.0
     cpu.set_threads("rollout")
     with torch.no_grad():
-        for _ in range(steps):
+        for t in range(steps):
             start = time.perf_counter()
             mean, _ = model(torch.as_tensor(obs))
-            action = (mean + model.log_std.exp() * torch.randn_like(mean)).numpy()
+            actions[t] = (mean + model.log_std.exp() * torch.randn_like(mean)).numpy()
             policy_s += time.perf_counter() - start
-            start = time.perf_counter()
             for i, env in enumerate(envs):
-                obs[i], _, terminated, truncated, _ = env.step(action[i])
+                obs[i], _, terminated, truncated, _ = env.step(actions[t, i])
                 if terminated or truncated:
                     obs[i] = env.reset()[0]
-            env_s += time.perf_counter() - start
     for env in envs:
         env.close()
-    return {"policy_s": policy_s, "env_s": env_s, "torques": torques}
+    return {"policy_s": policy_s, "actions": actions, "torques": torques}
 
 
-def replay(specs, torques) -> float:
-    """Seconds of the physics alone: each robot reset as it was, then its recorded torques applied
-    one physics step at a time (setJointMotorControl2 and stepSimulation, nothing else)."""
+def replay(job) -> float:
+    """Seconds to replay a share of the robots from their first reset, every process starting at
+    job's start time: with actions (steps, n, 1), RockEnv.step; with torques, the physics alone
+    (setJointMotorControl2 and stepSimulation at each physics step, nothing else)."""
+    start_at, specs, actions, torques = job
     envs = [rock.RockEnv(**task) for task, _ in specs]
     for env, (_, seed) in zip(envs, specs):
         env.reset(seed=seed)
+    while time.time() < start_at:        # every process starts together: a wall time
+        time.sleep(0.001)
     start = time.perf_counter()
-    for env, log in zip(envs, torques):
-        cid, body = env.client, env.robot
-        for torque in log:
-            p.setJointMotorControl2(body, 0, p.TORQUE_CONTROL, force=torque, physicsClientId=cid)
-            p.stepSimulation(physicsClientId=cid)
+    if actions is not None:
+        for row in actions:
+            for env, action in zip(envs, row):
+                if env.step(action)[2:4] != (False, False):
+                    env.reset()
+    else:
+        for env, log in zip(envs, torques):
+            cid, body = env.client, env.robot
+            for torque in log:
+                p.setJointMotorControl2(body, 0, p.TORQUE_CONTROL, force=torque,
+                                        physicsClientId=cid)
+                p.stepSimulation(physicsClientId=cid)
     elapsed = time.perf_counter() - start
     for env in envs:
         env.close()
     return elapsed
 
 
-def _replay_share(args):
-    start_at, specs, torques = args
-    while time.time() < start_at:        # every process starts together: a wall-time limit
-        time.sleep(0.001)
-    return replay(specs, torques)
-
-
-def physical_limit(specs, torques, processes) -> float:
-    """Robot steps per second of the replay split over processes, as the workers split the robots:
-    the most any rollout of these robots can reach on this machine."""
+def in_processes(specs, processes, actions=None, torques=None) -> float:
+    """The slowest share's replay seconds, the robots split over processes as VecRock does."""
     shares = np.array_split(np.arange(len(specs)), processes)
-    start_at = time.time() + 2.0         # after every process has built its robots
-    jobs = [(start_at, [specs[i] for i in share], [torques[i] for i in share])
-            for share in shares]
+    start_at = time.time() + 3.0         # after every process has built its robots
+    jobs = [(start_at, [specs[i] for i in share],
+             None if actions is None else actions[:, share],
+             None if torques is None else [torques[i] for i in share]) for share in shares]
     with multiprocessing.get_context("spawn").Pool(processes) as pool:
-        slowest = max(pool.map(_replay_share, jobs))
-    steps = sum(len(log) for log in torques) / robot.RockParams().substeps()   # control steps
-    return steps / slowest
+        return max(pool.map(replay, jobs))
 
 
-def iteration(config: train.TrainConfig, model) -> dict:
-    """One iteration as train() runs it (after a first, warming one): rollout, GAE, update."""
+def iteration(config: train.TrainConfig, model, repeats) -> dict:
+    """Iterations as train() runs them (after a first, warming one): the median seconds of the
+    rollout, GAE and the update over repeats."""
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     envs = parallel.VecRock(train.robot_specs(config), config.num_workers)
+    times = {"rollout_s": [], "gae_s": [], "update_s": []}
     try:
         obs = envs.observations()
-        for _ in range(2):
+        for k in range(repeats + 1):
             start = time.perf_counter()
             buf, obs, _ = train.collect_rollout(model, envs, obs, config.steps_per_env)
             rollout_s = time.perf_counter() - start
             start = time.perf_counter()
-            train.update(model, optimizer, buf, config, train.Extension(), 0, 10,
+            train.compute_gae(buf["rewards"], buf["values"], buf["next_values"],
+                              buf["terminated"], buf["truncated"], config.gamma, config.gae_lambda)
+            gae_s = time.perf_counter() - start
+            start = time.perf_counter()
+            train.update(model, optimizer, buf, config, train.Extension(), k, repeats + 1,
                          config.learning_rate)
-            update_s = time.perf_counter() - start
+            for name, seconds in (("rollout_s", rollout_s), ("gae_s", gae_s),
+                                  ("update_s", time.perf_counter() - start)):
+                times[name] += [seconds] if k else []
     finally:
         envs.close()
-    start = time.perf_counter()
-    train.compute_gae(buf["rewards"], buf["values"], buf["next_values"], buf["terminated"],
-                      buf["truncated"], config.gamma, config.gae_lambda)
-    return {"rollout_s": rollout_s, "gae_s": time.perf_counter() - start,
-            "update_s": update_s}
+    return {name: float(np.median(values)) for name, values in times.items()}
 
 
-def run(config: train.TrainConfig | None = None, processes=None) -> dict:
-    """The parts of one iteration of config (train.py's defaults), in seconds, and the fraction of
-    the physical limit its rollout reaches; printed as a table."""
+def run(config: train.TrainConfig | None = None, processes=None, repeats=5) -> dict:
+    """The parts of one iteration of config (train.py's defaults), in seconds (medians of repeats:
+    the rollout's parts from repeats x steps_per_env recorded steps, each replay timed 3 times),
+    and the fraction of the physical limit its rollout reaches; printed as a table."""
     config = config or train.TrainConfig()
     processes = processes or os.cpu_count()
     agent.seed_all(config.seed)
     model = agent.ActorCritic(hidden=agent.hidden_sizes(config.hidden), init_std=config.init_std,
                               activation=config.activation)
-    parts = iteration(config, model)
-    recorded = record_rollout(config, model, config.steps_per_env)
-    specs = train.robot_specs(config)
-    physics_s = replay(specs, recorded["torques"])
-    limit = physical_limit(specs, recorded["torques"], processes)
-    workers, batch = config.num_workers, config.num_envs * config.steps_per_env
-    rollout = {"physics (stepSimulation, per worker)": physics_s / workers,
-               "the env's Python (RockEnv.step less physics, per worker)":
-                   (recorded["env_s"] - physics_s) / workers,
-               "the policy's forward passes": recorded["policy_s"]}
+    parts = iteration(config, model, repeats)
+    recorded = record_rollout(config, model, repeats * config.steps_per_env)
+    specs, workers = train.robot_specs(config), config.num_workers
+
+    def timed(count, **replayed):      # per iteration: the median of 3 replays, over repeats
+        return float(np.median([in_processes(specs, count, **replayed) for _ in range(3)])) \
+            / repeats
+    env_s, physics_s = timed(workers, actions=recorded["actions"]), timed(
+        workers, torques=recorded["torques"])
+    limit_s = physics_s if processes == workers else timed(processes, torques=recorded["torques"])
+    rollout = {"physics (stepSimulation, the workers in parallel)": physics_s,
+               "the env's Python (RockEnv.step less physics)": env_s - physics_s,
+               "the policy's forward passes": recorded["policy_s"] / repeats}
     rollout["the pipes and waiting (the rest)"] = parts["rollout_s"] - sum(rollout.values())
-    total = parts["rollout_s"] + parts["update_s"]
-    throughput = batch / parts["rollout_s"]
+    total = parts["rollout_s"] + parts["gae_s"] + parts["update_s"]
+    batch = config.num_envs * config.steps_per_env
+    throughput, limit = batch / parts["rollout_s"], batch / limit_s
     result = {"rollout_s": parts["rollout_s"], "rollout_parts_s": rollout,
-              "gae_s": parts["gae_s"], "update_s": parts["update_s"] - parts["gae_s"],
+              "gae_s": parts["gae_s"], "update_s": parts["update_s"],
               "iteration_s": total, "rollout_steps_per_s": throughput,
               "limit_steps_per_s": limit, "fraction_of_limit": throughput / limit,
-              "update_share": parts["update_s"] / total, "processes": processes}
+              "update_share": (parts["gae_s"] + parts["update_s"]) / total, "processes": processes}
     print(f"one iteration of train.py's defaults ({config.num_envs} robots x "
           f"{config.steps_per_env} steps, {config.terrains}, {workers} workers): "
           f"{total:.2f} s\n| part | s | share of the iteration |\n|---|---|---|")
@@ -159,7 +169,7 @@ def run(config: train.TrainConfig | None = None, processes=None) -> dict:
         ("GAE", result["gae_s"]), ("update (epochs x minibatches)", result["update_s"])]
     for name, seconds in rows:
         print(f"| {name} | {seconds:.3f} | {seconds / total:.2f} |")
-    print(f"rollout {throughput:.0f} steps/s; physical limit (the replay in {processes} "
+    print(f"rollout {throughput:.0f} steps/s; physical limit (the physics replay in {processes} "
           f"processes) {limit:.0f} steps/s: fraction {result['fraction_of_limit']:.2f}; the "
           f"update's share of the iteration {result['update_share']:.2f}")
     return result

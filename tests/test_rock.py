@@ -286,10 +286,10 @@ def test_smoke_benchmark():
     from examples import benchmark
     import train
     config = train.TrainConfig(num_envs=2, steps_per_env=8, num_workers=1, minibatches=2)
-    result = benchmark.run(config, processes=1)
+    result = benchmark.run(config, processes=1, repeats=1)
     assert result["rollout_s"] > 0 and result["limit_steps_per_s"] > 0
     assert 0 < result["fraction_of_limit"]
-    assert result["rollout_parts_s"]["physics (stepSimulation, per worker)"] > 0
+    assert result["rollout_parts_s"]["physics (stepSimulation, the workers in parallel)"] > 0
 
 
 def test_smoke_projection_demo(tmp_path):
