@@ -186,13 +186,13 @@ def same(a, b) -> bool:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
-def test_a_signal_after_the_imitation_began_leaves_an_iterations_end_and_the_run_goes_on(
-        tmp_path, sig):
+@pytest.mark.parametrize("sig, at", [("SIGTERM", 3), ("SIGINT", 8)])
+def test_a_signal_leaves_an_iterations_end_and_the_run_goes_on(tmp_path, sig, at):
     """The shipped command's flags on a tiny run (16 iterations, the imitation from iteration 6);
     a real signal (SIGINT to the whole process group, as Ctrl-C sends it, workers included) once
-    iteration 8 has printed; the checkpoint it leaves against an uninterrupted run of the same seed
-    stopped after the same iteration, bit for bit; then --resume finishes it."""
+    iteration `at` has printed, before the imitation began or after; the checkpoint it leaves
+    against an uninterrupted run of the same seed stopped after the same iteration, bit for bit;
+    then --resume, extended by 4 iterations, finishes it."""
     import os
     import signal
     import subprocess
@@ -203,7 +203,7 @@ def test_a_signal_after_the_imitation_began_leaves_an_iterations_end_and_the_run
     process = subprocess.Popen([sys.executable, script, *argv, "--run-dir", str(tmp_path / "a")],
                                stdout=subprocess.PIPE, text=True, start_new_session=True)
     for line in process.stdout:
-        if line.startswith("it    8/"):
+        if line.startswith(f"it {at:4d}/"):
             if sig == "SIGINT":
                 os.killpg(process.pid, signal.SIGINT)
             else:
@@ -212,7 +212,9 @@ def test_a_signal_after_the_imitation_began_leaves_an_iterations_end_and_the_run
     out = process.stdout.read()
     assert process.wait(timeout=120) == 128 + getattr(signal, sig) and f"{sig}: stopping" in out
     left = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)
-    assert 8 <= left["iteration"] < 16 and left["extension_state"]["started_at"] == 6
+    assert at <= left["iteration"] < 16
+    began = left["iteration"] > 6                     # the imitation's first iteration is 6
+    assert left["extension_state"]["started_at"] == (6 if began else None)
     config, settings = recipe.parse(argv + ["--run-dir", str(tmp_path / "b")])
     straight = train.train(config, recipe.Recipe(settings, config), stop_after=left["iteration"])
     expected = torch.load(straight["checkpoint"], weights_only=True)
@@ -220,7 +222,7 @@ def test_a_signal_after_the_imitation_began_leaves_an_iterations_end_and_the_run
         state["config"].pop("run_dir")                # where a run writes is not its state
     for key in LEARNING_STATE:
         assert same(left[key], expected[key]), key
-    assert left["extension_state"]["fast_actor"] is not None
+    assert (left["extension_state"]["fast_actor"] is not None) == began
     resumed = subprocess.run([sys.executable, script, "--resume", str(tmp_path / "a" /
                               "checkpoint.pt"), "--total-steps", str(64 * 20)],
                              capture_output=True, text=True, timeout=300)
