@@ -107,18 +107,20 @@ def operator_stick(terrain) -> float:
 
 def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s=300.0,
         out_dir=None, randomize=False, operator="tape", lookahead_m=LOOKAHEAD_M,
-        stick=None) -> dict:
+        stick=None, on_step=None, render_mode=None) -> dict:
     """One lap, the operator's stick at deflection stick (robot.STICK_PRECISE: the precise gait;
-    None: the operator's choice for the ground, operator_stick). Returns its figures, the path
-    (N, 2), the cross-track error along it and (plot) the figure and its file."""
+    None: the operator's choice for the ground, operator_stick); on_step(env), if given, after
+    every step (examples/animation.py films the lap with it, render_mode "rgb_array"). Returns
+    its figures, the path (N, 2), the cross-track error along it and (plot) the figure and its
+    file."""
     if operator not in ("tape", "corners"):
         raise ValueError(f"operator={operator!r} must be 'tape' or 'corners'")
     stick = operator_stick(terrain) if stick is None else stick
     examples.check_stick(stick)
     name = controller if isinstance(controller, str) else type(controller).__name__
     controller = make_controller(controller)
-    env = rock.RockEnv(terrain=terrain, randomize=randomize, coast_steps=0, command_period_s=None,
-                       max_lean_deg=0.0, episode_s=time_limit_s)
+    env = rock.RockEnv(render_mode, terrain=terrain, randomize=randomize, coast_steps=0,
+                       command_period_s=None, max_lean_deg=0.0, episode_s=time_limit_s)
     try:
         obs, info = env.reset(seed=seed, options={"position": CORNERS[0], "yaw": 0.0,
                                                   "command": (stick, 0.0)})
@@ -141,6 +143,8 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
             env.set_command(robot.stick(aim - position, stick))
             obs, _, terminated, truncated, info = env.step(controller(obs))
             path.append(info["position"][:2])
+            if on_step is not None:
+                on_step(env)
             if terminated:
                 break
         time_s = len(path[1:]) * env.params.control_period_s

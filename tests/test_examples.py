@@ -302,3 +302,13 @@ def test_smoke_digests_replay_within_one_process():
     assert len(first) == 16 and int(first, 16) >= 0
     assert digests.trajectory("rough", "tape", (0.5, 1.0), steps=40) == first   # same seed
     assert digests.trajectory("rough", "tape", (0.5, 1.0), steps=40, seed=4) != first
+
+
+@pytest.mark.slow  # a whole lap, filmed
+def test_smoke_animation_films_a_lap_a_turn_and_a_jump(tmp_path):
+    from PIL import Image
+    from examples import animation
+    result = animation.run(every=200, out_dir=str(tmp_path))
+    assert result["lap_frames"] >= 5          # one lap of a chaotic robot: not its figures
+    for name, path in result["paths"].items():
+        assert Image.open(path).n_frames >= 5 and result["bytes"][name] < 2e6, name
