@@ -292,6 +292,24 @@ def stick_command(vector):
     return v / deflection * min(max(deflection, STICK_PRECISE), STICK_FULL)
 
 
+def reset_options(options) -> dict:
+    """RockEnv.reset's options checked: position (finite x, y, m), yaw, motor_angle (rad), stick."""
+    options, allowed = dict(options or {}), {"command", "position", "motor_angle", "yaw"}
+    if set(options) - allowed:
+        raise ValueError(f"unknown reset options {sorted(set(options) - allowed)}; allowed: "
+                         f"{sorted(allowed)}")
+    xy = np.asarray(options.get("position", (0.0, 0.0)), dtype=float).reshape(-1)
+    if xy.shape != (2,) or not np.all(np.isfinite(xy)):
+        raise ValueError(f"reset position {options['position']!r} must be a finite (x, y) in m")
+    for name in ("yaw", "motor_angle"):
+        if name in options and not (isinstance(options[name], (int, float, np.number))
+                                    and math.isfinite(options[name])):
+            raise ValueError(f"reset {name}={options[name]!r} must be a finite angle in radians")
+    if "command" in options:
+        stick_command(options["command"])
+    return options
+
+
 def stick(direction, deflection=STICK_FULL) -> np.ndarray:
     """The stick vector deflection x the unit vector of direction (any non-zero 2-vector)."""
     if not 0.0 <= deflection <= STICK_FULL:

@@ -138,9 +138,7 @@ class RockEnv(gymnasium.Env):
         if self._closed:
             raise RuntimeError("RockEnv.reset() after close(): make a new RockEnv")
         super().reset(seed=seed)
-        options = _checked_reset_options(options)
-        if "command" in options:
-            robot.stick_command(options["command"])                # checked before any work
+        options = robot.reset_options(options)                     # checked before any work
         rng, cid = self.np_random, self.client
         if self.ground is None or self.task.terrain == "rough":
             self._build_ground()
@@ -394,22 +392,6 @@ class RockEnv(gymnasium.Env):
         if not self._closed:
             p.disconnect(physicsClientId=self.client)
             self._closed = True
-
-
-def _checked_reset_options(options) -> dict:
-    """reset's options: position (finite x, y in m), yaw, motor_angle (finite rad), command."""
-    options, allowed = dict(options or {}), {"command", "position", "motor_angle", "yaw"}
-    if set(options) - allowed:
-        raise ValueError(f"unknown reset options {sorted(set(options) - allowed)}; allowed: "
-                         f"{sorted(allowed)}")
-    xy = np.asarray(options.get("position", (0.0, 0.0)), dtype=float).reshape(-1)
-    if xy.shape != (2,) or not np.all(np.isfinite(xy)):
-        raise ValueError(f"reset position {options['position']!r} must be a finite (x, y) in m")
-    for name in ("yaw", "motor_angle"):
-        if name in options and not (isinstance(options[name], (int, float, np.number))
-                                    and math.isfinite(options[name])):
-            raise ValueError(f"reset {name}={options[name]!r} must be a finite angle in radians")
-    return options
 
 
 def _display_available() -> bool:
