@@ -417,3 +417,64 @@ class ProjectionController:
             else math.remainder(error - self.previous_error, 2 * math.pi) / self.dt
         self.previous_error = error
         return np.array([projection_law(error, rate, self.kp, self.kd)], dtype=np.float32)
+
+
+class StallRecovery:
+    """Stall recovery around any controller (docs/concepts/projection_controller.md, "The stall").
+
+    A shell at rest (|gyro w| < rest_rad_s) whose projection angle error is small (|e| < error_rad)
+    while the stick is deflected is stalled: an equilibrium of the closed loop near the w_z = 0
+    singularity, where the controller asks for almost nothing and nothing moves again. Stalled for
+    hold_s, it kicks: the action kick for kick_s, then hands back to the controller. After retries
+    kicks with no clear_s of rolling free between them it gives up (gave_up: a robot against a
+    wall stops kicking) until the stick is centred or reset(). fired counts the kicks. Pass the
+    operator's stick (robot.stick) each call; a centred one (the deliberate rest, which the
+    observation cannot show: it keeps the last command) never fires, and a driver that holds the
+    action at 0 for another reason (RockEnv's coasting, the firmware's stop and jump) passes one.
+    None: the observation's command, always deflected."""
+
+    def __init__(self, controller, rest_rad_s=0.5, error_rad=0.25, hold_s=1.2, kick=1.0,
+                 kick_s=0.24, retries=5, clear_s=2.0, dt_s=0.012):
+        self.controller, self.rest_rad_s, self.error_rad, self.kick = (controller, rest_rad_s,
+                                                                       error_rad, kick)
+        self.hold_s, self.kick_s, self.retries, self.clear_s, self.dt_s = (hold_s, kick_s, retries,
+                                                                           clear_s, dt_s)
+        shell.check_ranges(self, {"rest_rad_s": (0.0, 24.0), "error_rad": (0.0, math.pi),
+                                  "hold_s": (0.012, 60.0), "kick": (-1.0, 1.0),
+                                  "kick_s": (0.012, 10.0), "retries": (1, 100),
+                                  "clear_s": (0.012, 60.0), "dt_s": (1e-3, 1.0)})
+        self.steps = {name: max(1, round(getattr(self, name) / dt_s))
+                      for name in ("hold_s", "kick_s", "clear_s")}
+        self.reset()
+
+    def reset(self):
+        self.still = self.free = self.kicking = self.attempts = self.fired = 0
+        self.gave_up = False
+        if hasattr(self.controller, "reset"):
+            self.controller.reset()
+
+    def __call__(self, obs, stick=None) -> np.ndarray:
+        obs = np.asarray(obs, dtype=float).reshape(-1)
+        if obs.shape != (OBS_SIZE,) or not np.all(np.isfinite(obs)):
+            raise ValueError(f"observation {obs!r} must be {OBS_SIZE} finite values")
+        action = self.controller(obs)   # every step: its state and its timing stay a driving step's
+        if stick is not None and math.hypot(*stick) < STICK_DEAD_ZONE:
+            self.still = self.kicking = self.attempts = 0
+            self.gave_up = False
+            return action
+        if self.kicking:
+            self.kicking -= 1
+            return np.array([self.kick], dtype=np.float32)
+        rolling = abs(obs[OBS_INDEX["gyro_w_rad_s"]] / OBS_SCALES[OBS_INDEX["gyro_w_rad_s"]])
+        stalled = rolling < self.rest_rad_s and abs(projection_error(obs)[0]) < self.error_rad
+        self.still, self.free = (self.still + 1, 0) if stalled else (0, self.free + 1)
+        if self.free >= self.steps["clear_s"]:
+            self.attempts = 0
+        if self.still < self.steps["hold_s"] or self.gave_up:
+            return action
+        self.still, self.gave_up = 0, self.attempts >= self.retries
+        if self.gave_up:
+            return action
+        self.attempts, self.fired, self.kicking = (self.attempts + 1, self.fired + 1,
+                                                   self.steps["kick_s"] - 1)
+        return np.array([self.kick], dtype=np.float32)

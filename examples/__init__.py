@@ -65,3 +65,9 @@ def stick_arg(text) -> float:
         return check_stick(float(text))
     except ValueError as error:
         raise argparse.ArgumentTypeError(str(error).replace("stick=", "")) from None
+
+
+def recovery_flag(parser):
+    """--no-recovery: drive without robot.StallRecovery (on by default in closed loop)."""
+    parser.add_argument("--no-recovery", dest="recovery", action="store_false",
+                        help="drive without stall recovery (robot.StallRecovery; default on)")

@@ -25,6 +25,8 @@ import robot
 import rock
 from examples import rectangle
 
+NO_RECOVERY = ", no recovery"
+"""evaluate's rectangle key suffix for the laps without stall recovery ("tape, no recovery")."""
 HELD_OUT_SEED = 200_001
 """The first held-out episode: training resets robot i of a run first with seed + 1000 i (plus the
 iteration on a resume), so no robot of any run here starts from a seed this high."""
@@ -33,9 +35,10 @@ iteration on a resume), so no robot of any run here starts from a seed this high
 def evaluate_tracking(controller, episodes: int = 10, seed: int = HELD_OUT_SEED,
                       terrain: str = "rough", randomize: bool = True, settle_s: float = 1.0,
                       episode_s: float = 10.0, params: robot.RockParams | None = None,
-                      stick: float = robot.STICK_FULL) -> dict:
+                      stick: float = robot.STICK_FULL, recovery: bool = True) -> dict:
     """The held-out score: episodes of random commands (resampled every 3-5 s) at the stick's
-    deflection stick (from robot.STICK_PRECISE to 1), no forced coasting.
+    deflection stick (from robot.STICK_PRECISE to 1), no forced coasting, the controller wrapped in
+    robot.StallRecovery unless recovery is False (its kicks per episode: "stall_kicks").
 
     After settle_s following each new command: mean velocity along the command (m/s), mean absolute
     heading error of the velocity (deg, over samples faster than 2 cm/s), and the fraction of
@@ -45,6 +48,8 @@ def evaluate_tracking(controller, episodes: int = 10, seed: int = HELD_OUT_SEED,
         raise ValueError(f"episodes={episodes!r} must be an integer >= 1")
     env = rock.RockEnv(params=params, terrain=terrain, randomize=randomize, coast_steps=0,
                        episode_s=episode_s, stick_range=(stick, stick))
+    controller = robot.StallRecovery(controller) if recovery else controller
+    kicks = []
     along, heading, within, moving, per_episode, per_episode_heading = [], [], [], [], [], []
     try:
         for episode in range(episodes):
@@ -72,6 +77,7 @@ def evaluate_tracking(controller, episodes: int = 10, seed: int = HELD_OUT_SEED,
                 moving.append(speed > 0.02)
                 if speed > 0.02:
                     heading.append(angle)
+            kicks.append(controller.fired if recovery else 0)
             per_episode.append(float(np.mean(along[first:])) if len(along) > first else 0.0)
             per_episode_heading.append(float(np.mean(heading[first_heading:]))
                                        if len(heading) > first_heading else float("nan"))
@@ -87,6 +93,7 @@ def evaluate_tracking(controller, episodes: int = 10, seed: int = HELD_OUT_SEED,
         "per_episode_velocity_along_m_s": per_episode,
         "per_episode_heading_error_deg": per_episode_heading,
         "samples": len(along),
+        "stall_kicks": float(np.mean(kicks)),
         "episodes": episodes,
         "terrain": terrain,
         "randomize": randomize,
@@ -94,11 +101,11 @@ def evaluate_tracking(controller, episodes: int = 10, seed: int = HELD_OUT_SEED,
 
 
 def rectangle_summary(controller, seeds, terrain="flat", operator="tape",
-                      stick=robot.STICK_FULL) -> dict:
+                      stick=robot.STICK_FULL, recovery=True) -> dict:
     """Laps on the given seeds: completed, mean time of the completed ones, mean cross-track RMS
     (the whole lap and the straights alone), and the runs."""
     runs = [rectangle.run(controller, terrain=terrain, seed=s, plot=False, operator=operator,
-                          stick=stick) for s in seeds]
+                          stick=stick, recovery=recovery) for s in seeds]
     for r in runs:
         r.pop("path"), r.pop("cross_track_m")
     done = [r for r in runs if r["completed"]]
@@ -112,14 +119,16 @@ def rectangle_summary(controller, seeds, terrain="flat", operator="tape",
 
 
 def evaluate(name, make_controller, episodes, seeds, first_seed=HELD_OUT_SEED,
-             stick=robot.STICK_FULL) -> tuple:
-    """One controller's tracking score and rectangle laps with both operators at the stick's
-    deflection stick; make_controller() builds it (in a worker process)."""
+             stick=robot.STICK_FULL, recovery=True) -> tuple:
+    """One controller's tracking score (with stall recovery unless recovery is False) and its
+    rectangle laps with both operators, with recovery and without, at the stick's deflection
+    stick; make_controller() builds it (in a worker process)."""
     controller = make_controller()
     score = evaluate_tracking(controller, episodes=episodes, seed=first_seed, terrain="rough",
-                              randomize=True, stick=stick)
-    laps = {op: rectangle_summary(controller, seeds, operator=op, stick=stick)
-            for op in ("tape", "corners")}
+                              randomize=True, stick=stick, recovery=recovery)
+    laps = {op + ("" if on else NO_RECOVERY): rectangle_summary(controller, seeds, operator=op,
+                                                                stick=stick, recovery=on)
+            for on in (True, False) for op in ("tape", "corners")}
     return name, {**score, "rectangle": laps}
 
 
@@ -157,28 +166,29 @@ def shipped_controllers(checkpoint=None) -> dict:
 
 
 def run(controllers=None, episodes=20, seeds=range(5), jobs=1,
-        first_seed=HELD_OUT_SEED, stick=robot.STICK_FULL) -> dict:
+        first_seed=HELD_OUT_SEED, stick=robot.STICK_FULL, recovery=True) -> dict:
     """controllers: name -> a function that builds the controller (picklable, for jobs > 1
     processes).
     Tracking episodes use seeds first_seed .. first_seed + episodes - 1; the rectangle, seeds;
-    both at the stick's deflection stick."""
+    both at the stick's deflection stick; the tracking with stall recovery unless recovery is
+    False, the rectangle both ways."""
     examples.check_stick(stick)
     controllers = controllers or shipped_controllers()
     seeds = list(seeds)
-    tasks = [(name, make, episodes, seeds, first_seed, stick)
+    tasks = [(name, make, episodes, seeds, first_seed, stick, recovery)
              for name, make in controllers.items()]
     if jobs > 1:
         with multiprocessing.get_context("spawn").Pool(jobs) as pool:
             results = dict(pool.starmap(evaluate, tasks))
     else:
         results = dict(evaluate(*task) for task in tasks)
-    print(f"stick {stick}\n| controller | v.d rough+DR (m/s), {episodes} episodes from seed "
-          f"{first_seed} | "
-          "heading error (deg) | within 30 deg |\n|---|---|---|---|")
+    print(f"stick {stick}, stall recovery {'on' if recovery else 'off'}\n| controller | v.d "
+          f"rough+DR (m/s), {episodes} episodes from seed {first_seed} | heading error (deg) | "
+          "within 30 deg | stall kicks per episode |\n|---|---|---|---|---|")
     for name, r in results.items():
         print(f"| {name} | {r['velocity_along_m_s']:.3f} +- "
               f"{r['velocity_along_standard_error']:.3f} | {r['heading_error_deg']:.1f} | "
-              f"{r['within_30deg']:.2f} |")
+              f"{r['within_30deg']:.2f} | {r['stall_kicks']:.2f} |")
     print(f"\n| controller | operator | rectangle completed (seeds {seeds[0]}-{seeds[-1]}) | "
           "mean time (s) | cross-track RMS (m) | on the straights (m) |\n|---|---|---|---|---|---|")
     for name, r in results.items():
@@ -227,6 +237,7 @@ if __name__ == "__main__":
     parser.add_argument("--stick", type=examples.stick_arg, default=robot.STICK_FULL,
                         help=f"the stick's deflection, {robot.STICK_PRECISE} (the precise gait) to "
                         f"{robot.STICK_FULL} (default, the fast one)")
+    examples.recovery_flag(parser)
     args = parser.parse_args()
     if args.rectangle_seeds < 1:
         parser.error(f"--rectangle-seeds {args.rectangle_seeds}: must be at least 1")
@@ -247,4 +258,5 @@ if __name__ == "__main__":
         jobs=args.jobs,
         first_seed=args.first_seed,
         stick=args.stick,
+        recovery=args.recovery,
     )

@@ -43,14 +43,15 @@ def tape_operator(mode, stick=robot.STICK_PRECISE):
 
 
 def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None,
-        stick=robot.STICK_PRECISE) -> dict:
-    """One lap with the compiled firmware, the operator's stick at deflection stick. Returns
+        stick=robot.STICK_PRECISE, recovery=True) -> dict:
+    """One lap with the compiled firmware (recovery False: built with ROCK_RECOVERY 0), the
+    operator's stick at deflection stick. Returns
     rectangle.lap_figures of its path (sampled every control step from the release), the
     telemetry's longest step times, and the serial text."""
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} must be one of {sorted(MODES)}")
     examples.check_stick(stick)
-    s = sitl.Sitl()
+    s = sitl.Sitl(recovery=recovery)
     env = rock.RockEnv(coast_steps=0, command_period_s=None, max_lean_deg=0.0,
                        episode_s=time_limit_s)
     operator, lap = tape_operator(MODES[mode][0], stick)
@@ -71,7 +72,7 @@ def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None,
     result.update({f"median_{k}": int(np.median([f[k] for f in heard])) for k in
                    ("sense_us", "loop_us", "inference_us")})
     result.update(longest_loop_us=max(f["loop_us"] for f in heard), overruns=heard[-1]["overruns"],
-                  reboots=s.boots - 1, serial=log["serial"])
+                  stall_kicks=heard[-1]["stall_kicks"], reboots=s.boots - 1, serial=log["serial"])
     if plot:
         import matplotlib.pyplot as plt
         fig, ax = plt.subplots(figsize=(6, 4.5))
@@ -90,20 +91,21 @@ def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None,
 SHOWN = ("controller", "seed", "completed", "time_s", "mean_speed_m_s", "cross_track_rms_m",
          "cross_track_max_m")
 FIRMWARE_SHOWN = ("median_sense_us", "median_loop_us", "median_inference_us", "longest_loop_us",
-                  "overruns", "reboots")
+                  "overruns", "stall_kicks", "reboots")
 
 
 def compare(modes=("projection", "policy"), seeds=(0, 1, 2), time_limit_s=120.0,
-            stick=robot.STICK_PRECISE) -> list:
+            stick=robot.STICK_PRECISE, recovery=True) -> list:
     """Each mode's lap with the firmware and in Python, per seed, printed one line each, then
     how many laps each completed and their times."""
     rows = []
     for mode in modes:
         for seed in seeds:
-            firmware_lap = run(mode, seed, time_limit_s, stick=stick)
+            firmware_lap = run(mode, seed, time_limit_s, stick=stick, recovery=recovery)
             with contextlib.redirect_stdout(io.StringIO()):      # printed below, as a row
                 python_lap = rectangle.run(MODES[mode][1], seed=seed, plot=False,
-                                           time_limit_s=time_limit_s, stick=stick)
+                                           time_limit_s=time_limit_s, stick=stick,
+                                           recovery=recovery)
             python_lap["seed"] = seed
             for lap in (firmware_lap, python_lap):
                 print({key: lap.get(key) for key in SHOWN + (FIRMWARE_SHOWN if lap is
@@ -127,5 +129,6 @@ if __name__ == "__main__":
     parser.add_argument("--stick", type=examples.stick_arg, default=robot.STICK_PRECISE,
                         help=f"the stick's deflection: {robot.STICK_PRECISE} (default: the tape "
                              f"on flat ground) the precise gait, {robot.STICK_FULL} the fast one")
+    examples.recovery_flag(parser)
     args = parser.parse_args()
-    compare(args.modes, args.seeds, stick=args.stick)
+    compare(args.modes, args.seeds, stick=args.stick, recovery=args.recovery)

@@ -28,12 +28,14 @@ from examples import compare
 DEFAULT_STICKS = (robot.STICK_PRECISE, 0.625, 0.75, 0.875, robot.STICK_FULL)
 
 
-def score(name, make_controller, stick, episodes, laps, first_seed) -> dict:
-    """One controller at one deflection: rough-ground v.d and the tape lap figures."""
+def score(name, make_controller, stick, episodes, laps, first_seed, recovery=True) -> dict:
+    """One controller at one deflection: rough-ground v.d and the tape lap figures, with stall
+    recovery unless recovery is False."""
     controller = make_controller()
     tracking = compare.evaluate_tracking(controller, episodes=episodes, seed=first_seed,
-                                         stick=stick)
-    lap = compare.rectangle_summary(controller, range(laps), operator="tape", stick=stick)
+                                         stick=stick, recovery=recovery)
+    lap = compare.rectangle_summary(controller, range(laps), operator="tape", stick=stick,
+                                    recovery=recovery)
     return {"name": name, "stick": stick, "velocity_along_m_s": tracking["velocity_along_m_s"],
             "velocity_standard_error": tracking["velocity_along_standard_error"],
             "per_episode": tracking["per_episode_velocity_along_m_s"],
@@ -42,18 +44,19 @@ def score(name, make_controller, stick, episodes, laps, first_seed) -> dict:
 
 
 def run(checkpoint, plain=None, sticks=DEFAULT_STICKS, episodes=100, laps=5,
-        first_seed=compare.HELD_OUT_SEED, jobs=2, out_dir=None, plot=True) -> dict:
+        first_seed=compare.HELD_OUT_SEED, jobs=2, out_dir=None, plot=True,
+        recovery=True) -> dict:
     """Scores the policy at each deflection, the controller and (plain: a checkpoint) plain PPO;
     returns the points, the table and (plot) the figure and its file."""
     for s in sticks:
         examples.check_stick(s)
     policy = functools.partial(agent.load_policy, checkpoint)
-    tasks = [("policy", policy, s, episodes, laps, first_seed) for s in sticks]
+    tasks = [("policy", policy, s, episodes, laps, first_seed, recovery) for s in sticks]
     tasks.append(("projection", robot.ProjectionController, robot.STICK_FULL, episodes, laps,
-                  first_seed))
+                  first_seed, recovery))
     if plain:
         tasks.append(("plain PPO", functools.partial(agent.load_policy, plain), robot.STICK_FULL,
-                      episodes, laps, first_seed))
+                      episodes, laps, first_seed, recovery))
     with multiprocessing.get_context("spawn").Pool(jobs) as pool:
         points = pool.starmap(score, tasks)
     projection = next(p for p in points if p["name"] == "projection")
@@ -110,6 +113,7 @@ if __name__ == "__main__":
     parser.add_argument("--laps", type=int, default=5, help="rectangle seeds each (0 to N-1)")
     parser.add_argument("--first-seed", type=int, default=compare.HELD_OUT_SEED)
     parser.add_argument("--jobs", type=int, default=2, help="processes (one per core)")
+    examples.recovery_flag(parser)
     args = parser.parse_args()
     try:
         sticks = tuple(float(s) for s in args.sticks.split(","))
@@ -120,6 +124,7 @@ if __name__ == "__main__":
     examples.script_backend()
     try:
         run(args.checkpoint, args.plain, sticks, args.episodes, args.laps, args.first_seed,
-            args.jobs, out_dir=examples.DOCS if args.docs else args.out_dir)
+            args.jobs, out_dir=examples.DOCS if args.docs else args.out_dir,
+            recovery=args.recovery)
     except ValueError as error:
         parser.error(str(error))

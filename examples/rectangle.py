@@ -107,9 +107,10 @@ def operator_stick(terrain) -> float:
 
 def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s=300.0,
         out_dir=None, randomize=False, operator="tape", lookahead_m=LOOKAHEAD_M,
-        stick=None, on_step=None, render_mode=None) -> dict:
+        stick=None, on_step=None, render_mode=None, recovery=True) -> dict:
     """One lap, the operator's stick at deflection stick (robot.STICK_PRECISE: the precise gait;
-    None: the operator's choice for the ground, operator_stick); on_step(env), if given, after
+    None: the operator's choice for the ground, operator_stick), the controller wrapped in
+    robot.StallRecovery unless recovery is False (its kicks: "stall_kicks"); on_step(env), if given, after
     every step (examples/animation.py films the lap with it, render_mode "rgb_array"). Returns
     its figures, the path (N, 2), the cross-track error along it and (plot) the figure and its
     file."""
@@ -119,6 +120,8 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
     examples.check_stick(stick)
     name = controller if isinstance(controller, str) else type(controller).__name__
     controller = make_controller(controller)
+    if recovery:
+        controller = robot.StallRecovery(controller)
     env = rock.RockEnv(render_mode, terrain=terrain, randomize=randomize, coast_steps=0,
                        command_period_s=None, max_lean_deg=0.0, episode_s=time_limit_s)
     try:
@@ -140,8 +143,10 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
                 aim = CORNERS[target % 4]
             if completed:
                 break
-            env.set_command(robot.stick(aim - position, stick))
-            obs, _, terminated, truncated, info = env.step(controller(obs))
+            vector = robot.stick(aim - position, stick)
+            env.set_command(vector)
+            obs, _, terminated, truncated, info = env.step(
+                controller(obs, vector) if recovery else controller(obs))
             path.append(info["position"][:2])
             if on_step is not None:
                 on_step(env)
@@ -155,7 +160,8 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
     reached = passed if operator == "tape" else target - 1
     result = lap_figures(path, completed, time_s, reached,
                          {"controller": name, "terrain": terrain, "operator": operator,
-                          "stick": stick})
+                          "stick": stick, "recovery": recovery})
+    result["stall_kicks"] = controller.fired if recovery else 0
     print({k: v for k, v in result.items() if k not in ("path", "cross_track_m")})
     if plot:
         import matplotlib.pyplot as plt
@@ -192,8 +198,9 @@ if __name__ == "__main__":
                         help=f"the stick's deflection: {robot.STICK_PRECISE} the precise gait, "
                         f"{robot.STICK_FULL} the fast one (default: precise on flat ground, full "
                         "on rough)")
+    examples.recovery_flag(parser)
     args = parser.parse_args()
     examples.script_backend()
     run(args.controller, args.terrain, seed=args.seed, operator=args.operator,
-        lookahead_m=args.lookahead, stick=args.stick,
+        lookahead_m=args.lookahead, stick=args.stick, recovery=args.recovery,
         out_dir=examples.DOCS if args.docs else args.out_dir)

@@ -36,7 +36,8 @@ def study_table(rows) -> str:
         laps = [f"{c['completed']}, {c['mean_time_s']}, {c['mean_cross_track_rms_m']} / "
                 f"{p['completed']}, {p['mean_time_s']}, {p['mean_cross_track_rms_m']}"
                 for c, p in ((r["policy_laps"][op], r["projection_laps"][op])
-                             for op in ("tape", "corners"))]
+                             for op in (op + ("" if r["recovery"] else compare.NO_RECOVERY)
+                                        for op in ("tape", "corners")))]
         lines.append(f"| {r['seed']} | {r['stick']} | {r['steps']} | {r['elapsed_s'] / 60:.1f} | "
                      f"{r['policy_velocity']:.3f} / {r['projection_velocity']:.3f} | "
                      f"{dv:+.4f} +- {sv:.4f} | {dh:+.2f} +- {sh:.2f} | {laps[0]} | {laps[1]} |")
@@ -46,9 +47,10 @@ def study_table(rows) -> str:
 
 def run(train_args=(), seeds=range(5), use_recipe=False, episodes=400,
         first_seed=compare.HELD_OUT_SEED, rectangle_seeds=range(5), out_dir="runs/seed_study",
-        jobs=2, sticks=(robot.STICK_FULL,)) -> dict:
-    """Trains each seed and scores it at each stick deflection; returns the rows and the table
-    (also written to table.md)."""
+        jobs=2, sticks=(robot.STICK_FULL,), recovery=True) -> dict:
+    """Trains each seed and scores it at each stick deflection, both controllers with stall
+    recovery unless recovery is False; returns the rows and the table (also written to
+    table.md)."""
     import recipe
     rows = []
     os.makedirs(out_dir, exist_ok=True)
@@ -68,9 +70,11 @@ def run(train_args=(), seeds=range(5), use_recipe=False, episodes=400,
                        "policy": functools.partial(agent.load_policy, checkpoint)}
         for stick in sticks:
             results = compare.run(controllers, episodes=episodes, seeds=rectangle_seeds,
-                                  jobs=jobs, first_seed=first_seed, stick=stick)
+                                  jobs=jobs, first_seed=first_seed, stick=stick,
+                                  recovery=recovery)
             paired = compare.paired_difference(results, "policy")
             rows.append({"seed": seed, "stick": stick, "steps": state["steps"],
+                         "recovery": recovery,
                          "elapsed_s": state["elapsed_s"],
                          "policy_velocity": results["policy"]["velocity_along_m_s"],
                          "projection_velocity": results["projection"]["velocity_along_m_s"],
@@ -108,6 +112,7 @@ if __name__ == "__main__":
                         help="comma-separated stick deflections to score each seed at, from "
                         f"{robot.STICK_PRECISE} to {robot.STICK_FULL} (default {robot.STICK_FULL})")
     parser.add_argument("train_args", nargs=argparse.REMAINDER, help="-- then the training flags")
+    examples.recovery_flag(parser)
     args = parser.parse_args()
     try:
         sticks = tuple(float(s) for s in args.sticks.split(","))
@@ -121,4 +126,4 @@ if __name__ == "__main__":
     flags = args.train_args[1:] if args.train_args[:1] == ["--"] else args.train_args
     os.makedirs(args.out_dir, exist_ok=True)
     run(flags, range(args.seed, args.seed + args.seeds), args.recipe, args.episodes,
-        args.first_seed, out_dir=args.out_dir, sticks=sticks)
+        args.first_seed, out_dir=args.out_dir, sticks=sticks, recovery=args.recovery)

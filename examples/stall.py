@@ -1,24 +1,23 @@
-"""Why a lap can stop at a corner: a stall of the projection controller's steering, and a kick.
+"""Why a lap can stop at a corner, and the stall recovery that gets it going again.
 
-    python examples/stall.py --seed 1                       # the controller: where it stops
-    python examples/stall.py policy --seed 1                # the shipped policy
-    python examples/stall.py policy --laps 20 --kick 1      # seeds 0-19, with and without a kick
-    python examples/stall.py CHECKPOINT --laps 20           # a run's (recipe.py --run-dir)
+    python examples/stall.py --seed 1                          # the controller, recovery off
+    python examples/stall.py policy --seed 1                   # the shipped policy
+    python examples/stall.py policy --laps 40                  # seeds 0-39, without and with it
+    python examples/stall.py --laps 40 --first-seed 40         # the controller on seeds 40-79
 
 At a corner the corners operator turns the command by 90 degrees. A shell rolling along an edge
 has its motor axis w roughly across the edge, so the new command lies near the axis, the direction
 a shell cannot roll in without turning first (docs/concepts/projection_controller.md). At the
 precise stick, which steers as the projection controller does, the shell can come to rest there
 with the pendulum on its projection angle: the angle error small, the controller asking
-for almost nothing, and nothing moving again for the rest of the lap (stalled() names the state:
-a shell rolling slower than 0.5 rad/s whose projection action is below 0.25). Measured in
-docs/RESULTS.md, "The stall".
+for almost nothing, and nothing moving again for the rest of the lap. stalled() names the state
+by robot.StallRecovery's own thresholds (rolling slower than rest_rad_s, the angle error below
+error_rad). Measured in docs/RESULTS.md, "The stall".
 
-run() follows one lap and prints the state the robot stopped in for good. With --laps, --kick A
-wraps the controller in a watchdog that asks for the action A (a swing of the pendulum) while the
-robot is in that state, and laps() scores both over seeds 0 to N-1 with both operators at the
-stick (the precise one by default, where the stall is). The watchdog is a probe, not a
-controller the project ships: it shows what a policy must learn there.
+run() follows one lap without stall recovery (the demonstration: where the robot stops for good
+and in which pose); --recovery runs it with. With --laps, laps() scores seeds first_seed to
+first_seed + N - 1 with both operators at the stick (the precise one by default, where the stall
+is), without robot.StallRecovery and with it, and counts its kicks.
 """
 import functools
 import multiprocessing
@@ -28,16 +27,9 @@ if __name__ == "__main__":  # a run starts here: pin the CPU kernels before nump
 import numpy as np
 
 import examples
-import recipe
 import robot
-import rock
 from examples import rectangle
 
-STALL_GATE_RAD_S = 1.0
-"""Twice the rolling rate below which a shell counts as at rest (0.5 rad/s)."""
-STALL_ACTION = 0.5
-"""Twice the projection action below which the controller asks for almost nothing (0.25)."""
-GYRO_W = robot.OBS_INDEX["gyro_w_rad_s"]
 STALLED_S = 5.0
 """run() reports a stall the robot stayed in for at least this long."""
 
@@ -50,38 +42,19 @@ def make_controller(controller):
     return rectangle.make_controller(controller)
 
 
-def stalled_steps(obs, gate_rad_s=STALL_GATE_RAD_S) -> np.ndarray:
-    """(B,) True where a batch (B, 45) is stalled: rolling slower than gate_rad_s / 2 while the
-    projection controller asks for less than STALL_ACTION / 2."""
-    obs = np.asarray(obs, dtype=np.float32)
-    rolling = np.abs(obs[:, GYRO_W] / robot.OBS_SCALES[GYRO_W]) / gate_rad_s              # (B,)
-    asked = np.abs(recipe.teacher_actions(obs).reshape(-1)) / STALL_ACTION                 # (B,)
-    return np.clip(np.maximum(rolling, asked), 0.0, 1.0).astype(np.float32) < 0.5
+def stalled_steps(obs, recovery=None) -> np.ndarray:
+    """(B,) True where a batch (B, 45) is stalled by recovery's thresholds (default: the shipped
+    robot.StallRecovery's): rolling slower than rest_rad_s, the angle error below error_rad."""
+    recovery = recovery or robot.StallRecovery(None)
+    obs, col = np.atleast_2d(np.asarray(obs, dtype=float)), robot.OBS_INDEX["gyro_w_rad_s"]
+    rolling = np.abs(obs[:, col] / robot.OBS_SCALES[col])                                 # (B,)
+    return (rolling < recovery.rest_rad_s) & (np.abs(robot.projection_error(obs))
+                                              < recovery.error_rad)
 
 
-def stalled(obs, gate_rad_s=STALL_GATE_RAD_S) -> bool:
+def stalled(obs) -> bool:
     """stalled_steps for one observation (45,)."""
-    return bool(stalled_steps(np.reshape(obs, (1, -1)), gate_rad_s)[0])
-
-
-class Watchdog:
-    """controller, but while stalled(obs) the action kick; counts the steps it kicked."""
-
-    def __init__(self, controller, kick):
-        if not -1.0 <= kick <= 1.0:
-            raise ValueError(f"kick={kick!r} must be an action in [-1, 1]")
-        self.controller, self.kick, self.kicked = controller, kick, 0
-
-    def reset(self):
-        self.kicked = 0
-        if hasattr(self.controller, "reset"):
-            self.controller.reset()
-
-    def __call__(self, obs):
-        if stalled(obs):
-            self.kicked += 1
-            return np.array([self.kick], dtype=np.float32)
-        return self.controller(obs)
+    return bool(stalled_steps(obs)[0])
 
 
 class Recorder:
@@ -118,18 +91,21 @@ def stall_state(obs) -> dict:
             "command_to_axis_deg": round(float(np.degrees(np.arccos(min(cosine, 1.0)))), 1)}
 
 
-def run(controller="projection", seed=1, operator="corners", stick=robot.STICK_PRECISE) -> dict:
-    """One lap; its figures and, if it ended in the stalled state (stalled) for at least
-    STALLED_S, the stall: from when, where (and how far from the nearest corner), and the last
-    step's state (stall_state) with the action the controller gave it."""
+def run(controller="projection", seed=1, operator="corners", stick=robot.STICK_PRECISE,
+        recovery=False) -> dict:
+    """One lap (without stall recovery unless recovery); its figures and, if it ended in the
+    stalled state (stalled) for at least STALLED_S, the stall: from when, where (and how far from
+    the nearest corner), and the last step's state (stall_state) with the action it was given."""
     recorder = Recorder(make_controller(controller))
-    lap = rectangle.run(recorder, seed=seed, plot=False, operator=operator, stick=stick)
+    lap = rectangle.run(recorder, seed=seed, plot=False, operator=operator, stick=stick,
+                        recovery=recovery)
     flags = stalled_steps(np.stack([obs for obs, _ in recorder.steps]))                # (T,)
     start = len(flags)
     while start > 0 and flags[start - 1]:
         start -= 1
     dt = robot.RockParams().control_period_s
-    out = {"completed": lap["completed"], "time_s": lap["time_s"], "stall": None}
+    out = {"completed": lap["completed"], "time_s": lap["time_s"], "stall": None,
+           "stall_kicks": lap["stall_kicks"]}
     if (len(flags) - start) * dt >= STALLED_S:
         obs, action = recorder.steps[-1]
         where = lap["path"][-1]
@@ -140,29 +116,51 @@ def run(controller="projection", seed=1, operator="corners", stick=robot.STICK_P
     return out
 
 
-def one_lap(controller, kick, stick, operator, seed) -> tuple:
-    base = make_controller(controller)
-    lap = rectangle.run(base if kick is None else Watchdog(base, kick), seed=seed, plot=False,
-                        operator=operator, stick=stick)
-    return operator, seed, lap["completed"], lap["time_s"], lap["cross_track_rms_m"]
+def one_lap(stick, controller, recovery, operator, seed) -> tuple:
+    lap = rectangle.run(make_controller(controller), seed=seed, plot=False, operator=operator,
+                        stick=stick, recovery=recovery)
+    return (controller, recovery, operator, seed), (lap["completed"], lap["time_s"],
+                                                   lap["cross_track_rms_m"], lap["stall_kicks"])
 
 
-def laps(controller="projection", seeds=20, kick=1.0, stick=robot.STICK_PRECISE, jobs=2) -> list:
-    """Rows (controller, kick, operator, laps, missed seeds, mean lap time, mean cross-track RMS)
-    for seeds 0 to seeds - 1, without the watchdog (kick None) and with it."""
+def ratios(laps, one, other) -> tuple:
+    """Mean lap time and cross-track RMS of laps[one] over laps[other] ({seed: (completed, time,
+    cross-track, kicks)}), on the seeds where both complete, and how many those are."""
+    both = [s for s in laps[one] if laps[one][s][0] and laps[other][s][0]]
+    if not both:
+        return float("nan"), float("nan"), 0
+    mean = {key: np.mean([[laps[key][s][1], laps[key][s][2]] for s in both], axis=0)
+            for key in (one, other)}
+    time, track = mean[one] / mean[other]
+    return round(float(time), 3), round(float(track), 3), len(both)
+
+
+def laps(controllers=("policy", "projection"), seeds=40, first_seed=0, stick=robot.STICK_PRECISE,
+         jobs=2) -> list:
+    """Markdown rows: each controller with stall recovery and without, both operators, seeds
+    first_seed to first_seed + seeds - 1: laps, missed seeds, kicks, mean lap time and cross-track
+    RMS, and both as ratios to the projection controller without recovery (the stricter
+    baseline) on the seeds where both complete; int8 also against the float policy."""
+    work = [(c, on, op, s) for c in controllers for on in (False, True)
+            for op in ("tape", "corners") for s in range(first_seed, first_seed + seeds)]
+    with multiprocessing.get_context("spawn").Pool(jobs) as pool:
+        results = dict(pool.starmap(functools.partial(one_lap, stick), work))
+    table = {}
+    for (c, on, op, s), lap in results.items():
+        table.setdefault((c, on, op), {})[s] = lap
     rows = []
-    for k in (None, kick):
-        work = [(op, s) for op in ("tape", "corners") for s in range(seeds)]
-        lap = functools.partial(one_lap, controller, k, stick)
-        with multiprocessing.get_context("spawn").Pool(jobs) as pool:
-            results = pool.starmap(lap, work)
-        for op in ("tape", "corners"):
-            mine = [r for r in results if r[0] == op]
-            done = [r for r in mine if r[2]]
-            rows.append((controller, "none" if k is None else f"{k:g}", op,
-                         f"{len(done)}/{len(mine)}", [r[1] for r in mine if not r[2]],
-                         round(float(np.mean([r[3] for r in done])), 1) if done else None,
-                         round(float(np.mean([r[4] for r in mine])), 3)))
+    for (c, on, op), mine in table.items():
+        done = [lap for lap in mine.values() if lap[0]]
+        time = round(float(np.mean([lap[1] for lap in done])), 1) if done else None
+        track = round(float(np.mean([lap[2] for lap in mine.values()])), 3)
+        versus = [("projection, off", ("projection", False, op))]
+        if c == "int8" and ("policy", True, op) in table:
+            versus.append(("policy, on", ("policy", True, op)))
+        against = "; ".join(f"{name}: {ratios(table, (c, on, op), key)}" for name, key in versus
+                            if key in table)
+        rows.append(f"| {c} | {'on' if on else 'off'} | {op} | {len(done)}/{len(mine)} | "
+                    f"{[s for s, lap in mine.items() if not lap[0]]} | "
+                    f"{sum(lap[3] for lap in mine.values())} | {time} | {track} | {against} |")
     return rows
 
 
@@ -170,27 +168,31 @@ if __name__ == "__main__":
     parser = examples.cli(__doc__, outputs=False)
     parser.set_defaults(seed=1)
     parser.add_argument("controller", nargs="?", default="projection",
-                        help="projection (default), policy, int8 or a checkpoint (*.pt)")
+                        help="projection (default), policy, int8 or a checkpoint (*.pt); with "
+                        "--laps, comma-separated (default policy,projection)")
     parser.add_argument("--operator", default="corners", choices=["tape", "corners"])
     parser.add_argument("--stick", type=examples.stick_arg, default=robot.STICK_PRECISE)
+    parser.add_argument("--recovery", action="store_true",
+                        help="the one lap with stall recovery (default off: the stall shows)")
     parser.add_argument("--laps", type=int, default=0,
-                        help="score seeds 0 to N-1 with and without the kick (default: one lap "
-                        "of --seed with --operator)")
-    parser.add_argument("--kick", type=float, default=1.0,
-                        help="with --laps: the watchdog's action, -1 to 1 (default 1)")
+                        help="score N seeds with and without recovery (default: one lap of "
+                        "--seed with --operator)")
+    parser.add_argument("--first-seed", type=int, default=0, help="with --laps: the first seed")
     parser.add_argument("--jobs", type=int, default=2, help="processes (one per core)")
     args = parser.parse_args()
-    if args.controller not in ("projection", "policy", "int8") and not (
-            args.controller.endswith(".pt")):
-        parser.error(f"controller {args.controller!r}: projection, policy, int8 or a *.pt file")
-    if not -1.0 <= args.kick <= 1.0:
-        parser.error(f"--kick {args.kick}: must be an action in [-1, 1]")
+    names = args.controller.split(",") if args.laps else [args.controller]
+    if args.laps and "," not in args.controller and args.controller == "projection":
+        names = ["policy", "projection"]
+    for name in names:
+        if name not in ("projection", "policy", "int8") and not name.endswith(".pt"):
+            parser.error(f"controller {name!r}: projection, policy, int8 or a *.pt file")
     if args.laps < 0 or args.jobs < 1:
         parser.error(f"--laps {args.laps} must be >= 0 and --jobs {args.jobs} >= 1")
     if args.laps:
-        print("| controller | kick | operator | laps | missed seeds | lap time (s) | cross-track "
-              "RMS (m) |\n|---|---|---|---|---|---|---|")
-        for row in laps(args.controller, args.laps, args.kick, args.stick, args.jobs):
-            print("| " + " | ".join(str(v) for v in row) + " |")
+        print(f"seeds {args.first_seed}-{args.first_seed + args.laps - 1}, stick {args.stick}\n"
+              "| controller | recovery | operator | laps | missed seeds | kicks | lap time (s) | "
+              "cross-track RMS (m) | lap time, cross-track ratios (seeds both complete) |\n"
+              "|---|---|---|---|---|---|---|---|---|")
+        print("\n".join(laps(names, args.laps, args.first_seed, args.stick, args.jobs)))
     else:
-        print(run(args.controller, args.seed, args.operator, args.stick))
+        print(run(args.controller, args.seed, args.operator, args.stick, args.recovery))

@@ -57,17 +57,18 @@ def direction_from_keys(keys: dict, current) -> np.ndarray:
     return None if current is None else np.asarray(current, dtype=float)
 
 
-def load_controllers() -> dict:
+def load_controllers(recovery=True) -> dict:
+    """The projection controller and the shipped policy, each in robot.StallRecovery (recovery)."""
     controllers = {"projection": robot.ProjectionController()}
     try:
         import agent
         controllers["policy"] = agent.load_policy(agent.SHIPPED_POLICY)
     except (FileNotFoundError, ValueError) as error:
         print(f"teleop: no learned policy ({error}); projection controller only")
-    return controllers
+    return {name: robot.StallRecovery(c) if recovery else c for name, c in controllers.items()}
 
 
-def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
+def run(terrain="flat", max_steps=None, seed=0, render_mode="human", recovery=True) -> dict:
     """Until q (or max_steps control steps) in the GUI; render_mode=None runs it headless (no keys).
     Returns the steps taken and the path (N, 2)."""
     env = rock.RockEnv(
@@ -78,7 +79,7 @@ def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
         max_lean_deg=0.0,
         episode_s=1e5,
     )
-    controllers = load_controllers()
+    controllers = load_controllers(recovery)
     names = list(controllers)
     active = 0
     jump = robot.JumpManeuver()
@@ -107,8 +108,9 @@ def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
                 )
             direction, deflection = stick_from_keys(keys, direction, deflection)
             env.set_command(deflection * direction)
-            controller = controllers[names[active]]
-            obs, _, terminated, _, info = env.step(controller(obs))
+            controller, stick = controllers[names[active]], deflection * direction
+            obs, _, terminated, _, info = env.step(
+                controller(obs, stick) if recovery else controller(obs))
             if terminated:
                 print("episode ended:", info["reason"])
                 obs, info = env.reset()
@@ -128,5 +130,6 @@ def run(terrain="flat", max_steps=None, seed=0, render_mode="human") -> dict:
 if __name__ == "__main__":
     parser = examples.cli(__doc__, outputs=False)
     parser.add_argument("--terrain", default="flat", choices=["flat", "rough"])
+    examples.recovery_flag(parser)
     args = parser.parse_args()
-    run(args.terrain, seed=args.seed)
+    run(args.terrain, seed=args.seed, recovery=args.recovery)

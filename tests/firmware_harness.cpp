@@ -8,6 +8,7 @@
 //   C hex                                            -> parsed, then the obeyed command: cx cy centred
 //   S x y                                            -> the station's stick from its two axes
 //   J held motor_angle motor_velocity now_ms         -> jump phase, volts, coast
+//   K driving action f0..f14 / k                    -> recovery: action fired gave_up / reset
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -25,6 +26,8 @@ int main() {
   char op[4];
   RockProjection projection = {0.0f, false};
   RockJump jump = {ROCK_JUMP_IDLE, 0};
+  RockRecovery recovery;
+  rock_recovery_reset(&recovery);
   RockCommand obeyed = {ROCK_MODE_STOP, {1.0f, 0.0f}, false, 0, 0, ROCK_PACKET_VERSION};
   while (scanf("%3s", op) == 1) {
     if (op[0] == 'F') {
@@ -57,6 +60,15 @@ int main() {
       float frame[ROCK_OBS_FRAME];
       for (int k = 0; k < ROCK_OBS_FRAME; ++k) if (scanf("%f", &frame[k]) != 1) return 2;
       printf("%.9g\n", rock_projection_action(&projection, frame, ROCK_CONTROL_PERIOD_US * 1e-6f));
+    } else if (op[0] == 'k') {
+      rock_recovery_reset(&recovery);
+    } else if (op[0] == 'K') {
+      int driving;
+      float action, frame[ROCK_OBS_FRAME];
+      if (scanf("%d %f", &driving, &action) != 2) return 2;
+      for (int k = 0; k < ROCK_OBS_FRAME; ++k) if (scanf("%f", &frame[k]) != 1) return 2;
+      const float out = rock_recovery_action(&recovery, frame, action, driving != 0);
+      printf("%.9g %u %d\n", out, recovery.fired, recovery.gave_up ? 1 : 0);
     } else if (op[0] == 'V') {
       float action, velocity;
       if (scanf("%f %f", &action, &velocity) != 2) return 2;

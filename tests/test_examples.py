@@ -276,7 +276,7 @@ def test_compare_leaves_the_int8_model_out_without_the_deploy_extra(monkeypatch,
     assert sorted(compare.shipped_controllers("runs/ppo/checkpoint.pt")) == ["policy", "projection"]
 
 
-def test_the_stall_watchdog_kicks_only_a_shell_at_rest_whose_controller_asks_for_nothing():
+def test_stalled_is_the_recoverys_state_and_ratios_pair_the_laps_both_complete():
     from examples import stall
     at_rest = np.zeros(robot.OBS_SIZE, np.float32)
     at_rest[robot.OBS_INDEX["command_x"]] = 0.5
@@ -289,11 +289,9 @@ def test_the_stall_watchdog_kicks_only_a_shell_at_rest_whose_controller_asks_for
     asking[robot.OBS_INDEX["sin_projection_angle"]] = 1.0          # theta = pi / 2: asks for 1
     asking[robot.OBS_INDEX["cos_projection_angle"]] = 0.0
     assert [stall.stalled(o) for o in (at_rest, rolling, asking)] == [True, False, False]
-    watchdog = stall.Watchdog(lambda obs: np.array([0.25], np.float32), kick=-0.75)
-    assert [float(watchdog(o)[0]) for o in (at_rest, rolling, asking)] == [-0.75, 0.25, 0.25]
-    assert watchdog.kicked == 1
-    with pytest.raises(ValueError, match="kick=2"):
-        stall.Watchdog(watchdog, kick=2)
+    laps = {"a": {0: (True, 22.0, 0.3, 0), 1: (True, 30.0, 0.9, 2), 2: (False, 300.0, 2.0, 5)},
+            "b": {0: (True, 20.0, 0.2, 0), 1: (False, 300.0, 1.0, 0), 2: (True, 25.0, 0.4, 0)}}
+    assert stall.ratios(laps, "a", "b") == (1.1, 1.5, 1)                  # seed 0 alone
 
 
 def test_smoke_digests_replay_within_one_process():

@@ -295,3 +295,47 @@ def test_jump_state_machine_follows_the_maneuver(harness):
     assert out[1] == ["2", f"{jump.volts:g}", "0"] and out[2] == ["2", f"{jump.volts:g}", "0"]
     assert out[3][0] == "3" and out[3][2] == "1" and out[4][0] == "3"
     assert out[5][0] == "0" and out[5][2] == "1" and out[6][0] == "1"
+
+
+def stall_stream(seconds=8.0):
+    """Observations of a lap (the projection controller, its actions beside them) with stalls
+    written in: 150 then 900 steps at rest on the projection angle, a centred stick between."""
+    from examples import rectangle
+    steps = []
+    controller = robot.ProjectionController()
+
+    def recorded(obs):
+        steps.append((np.array(obs, dtype=np.float32), float(controller(obs)[0])))
+        return np.array([steps[-1][1]], dtype=np.float32)
+    rectangle.run(recorded, seed=1, plot=False, time_limit_s=seconds)
+    obs = np.stack([o for o, _ in steps])
+    actions = np.array([a for _, a in steps], dtype=np.float32)
+    col, n = robot.OBS_INDEX, len(obs)
+    stalled = obs[-1].copy()
+    stalled[col["gyro_w_rad_s"]] = 0.01
+    angle = math.atan2(stalled[col["sin_motor_angle"]], stalled[col["cos_motor_angle"]]) + 0.02
+    stalled[[col["sin_projection_angle"], col["cos_projection_angle"]]] = (math.sin(angle),
+                                                                           math.cos(angle))
+    obs = np.concatenate([obs[: n // 2], np.repeat(stalled[None], 150, 0), obs[n // 2:],
+                          np.repeat(stalled[None], 900, 0)])
+    actions = np.concatenate([actions[: n // 2], np.full(150, 0.01, np.float32),
+                              actions[n // 2:], np.full(900, -0.01, np.float32)])
+    driving = np.ones(len(obs), dtype=bool)
+    driving[n // 2 + 150 + 10: n // 2 + 150 + 20] = False               # the stick centred
+    return obs, actions, driving
+
+
+def test_stall_recovery_fires_on_the_same_steps_in_c_and_python(harness):
+    obs, actions, driving = stall_stream()
+    replay = iter(actions)
+    recovery = robot.StallRecovery(lambda o: np.array([next(replay)], dtype=np.float32))
+    python, fired = [], []
+    for o, d in zip(obs, driving):
+        python.append(float(recovery(o, stick=None if d else (0.0, 0.0))[0]))
+        fired.append((recovery.fired, recovery.gave_up))
+    lines = ["k"] + [f"K {int(d)} {a:.9g} " + " ".join(f"{v:.9g}" for v in o[:15])
+                     for o, a, d in zip(obs, actions, driving)]
+    rows = np.array([row.split() for row in harness(lines)], dtype=float)
+    assert np.max(np.abs(rows[:, 0] - python)) < 1e-6
+    assert [(int(k), bool(g)) for _, k, g in rows] == fired               # the same firing steps
+    assert recovery.fired >= 1 + robot.StallRecovery(None).retries and recovery.gave_up

@@ -345,3 +345,16 @@ def test_a_module_reset_keeps_the_saved_timeout_guarding_the_motor():
     assert s.stat("module_timeout_s") == pytest.approx(0.1)
     assert driving[(t > 1.0) & (t < 1.02)].any()               # it drove again after the reset
     assert first(t, ~driving, 1.02) <= 1.02 + 0.012 + 0.1 + 0.003
+
+
+@pytest.mark.slow
+def test_a_stalled_robot_kicks_and_laps_in_the_loop():
+    # Seed 0 in projection mode: rock.ino built without recovery (ROCK_RECOVERY 0) comes to rest
+    # short of a lap on this machine's kernels (its lap is chaotic: on other kernels it may not).
+    from examples import firmware_loop
+    without = firmware_loop.run("projection", seed=0, time_limit_s=60.0, recovery=False)
+    with_recovery = firmware_loop.run("projection", seed=0, time_limit_s=60.0)
+    assert without["stall_kicks"] == 0
+    assert with_recovery["completed"], with_recovery["serial"][-500:]
+    if not without["completed"]:                         # it stalled: recovery is what lapped
+        assert with_recovery["stall_kicks"] >= 1

@@ -542,3 +542,43 @@ def test_training_draws_the_deflection_with_each_new_command():
         assert len(seen) >= 15 and all(0.5 <= s <= 1.0 for s in seen)      # a new one each step
     finally:
         env.close()
+
+
+def stalled_obs(rolling_rad_s=0.0, error_rad=0.02):
+    """An observation (45,) of a shell at rest rolling_rad_s about w, error_rad off its angle."""
+    col, obs = robot.OBS_INDEX, np.zeros(robot.OBS_SIZE)
+    obs[col["command_x"]], obs[col["cos_motor_angle"]] = 0.5, 1.0
+    obs[col["gyro_w_rad_s"]] = rolling_rad_s * robot.OBS_SCALES[col["gyro_w_rad_s"]]
+    obs[col["sin_projection_angle"]], obs[col["cos_projection_angle"]] = (math.sin(error_rad),
+                                                                          math.cos(error_rad))
+    return obs
+
+
+def test_stall_recovery_holds_kicks_hands_back_and_gives_up():
+    recovery = robot.StallRecovery(lambda obs: np.array([0.01], dtype=np.float32))
+    hold, kick = recovery.steps["hold_s"], recovery.steps["kick_s"]
+    actions = [float(recovery(stalled_obs())[0]) for _ in range(hold + kick + 1)]
+    assert actions[:hold - 1] == [pytest.approx(0.01)] * (hold - 1)          # holding
+    assert actions[hold - 1:hold - 1 + kick] == [recovery.kick] * kick          # the kick
+    assert actions[hold - 1 + kick] == pytest.approx(0.01) and recovery.fired == 1  # handed back
+    for _ in range(10 * (hold + kick)):                            # a wall: nothing moves
+        recovery(stalled_obs())
+    assert recovery.gave_up and recovery.fired == recovery.retries
+    recovery(stalled_obs(), stick=(0.0, 0.0))                      # centring the stick re-arms it
+    assert not recovery.gave_up
+    rolling = [recovery(stalled_obs(rolling_rad_s=2.0))[0] for _ in range(3 * hold)]
+    turning = [recovery(stalled_obs(error_rad=1.0))[0] for _ in range(3 * hold)]
+    assert set(np.round(rolling + turning, 6)) == {np.float32(0.01).round(6)}
+
+
+def test_stall_recovery_never_fires_on_a_centred_stick_and_checks_its_inputs():
+    recovery = robot.StallRecovery(robot.ProjectionController())        # the controller alone
+    for _ in range(5 * recovery.steps["hold_s"]):
+        recovery(stalled_obs(), stick=robot.stick((1, 0), 0.05))        # inside the dead zone
+    assert recovery.fired == 0
+    bad = stalled_obs()
+    bad[7] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        recovery(bad)
+    with pytest.raises(ValueError, match=r"StallRecovery\.hold_s"):
+        robot.StallRecovery(recovery, hold_s=0.0)

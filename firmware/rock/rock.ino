@@ -70,6 +70,7 @@ static RockFreshness imu_fresh = {false, 0}, motor_fresh = {false, 0};
 static RockBattery battery;
 static RockJump jump_state = {ROCK_JUMP_IDLE, 0};
 static RockProjection projection = {0.0f, false};
+static RockRecovery recovery = {0, 0, 0, 0, 0, false};   // rock_core.h, ROCK_RECOVERY
 
 static float quat[4] = {1, 0, 0, 0};
 static float gyro[3] = {0, 0, 0};
@@ -271,7 +272,8 @@ static void send_telemetry(uint8_t mode, uint8_t flags, uint32_t nonce, float ac
                            uint32_t sense_us, uint32_t loop_us, uint32_t inference_us) {
   RockTelemetry t = {{'T', 'K'}, ROCK_TELEMETRY_VERSION, mode, flags, nonce, battery.filtered_v,
                      action, motor_velocity, saturate_u16(sense_us), saturate_u16(loop_us),
-                     saturate_u16(inference_us), (uint16_t)schedule.overruns};
+                     saturate_u16(inference_us), (uint16_t)schedule.overruns,
+                     saturate_u16(recovery.fired), (uint8_t)(recovery.gave_up ? 1 : 0)};
   esp_now_send(ROCK_STATION_MAC, (const uint8_t*)&t, sizeof(t));
 }
 
@@ -516,10 +518,23 @@ void loop() {
     volts = rock_clip(decision.jump_volts, -ROCK_VOLTAGE_LIMIT_V, ROCK_VOLTAGE_LIMIT_V);
     coast = false;
   }
+  // Stall recovery around either controller (robot.StallRecovery): while a driving mode has the
+  // stick deflected it may replace the action by its kick; anything else restarts its clock.
+  const bool driving = !coast && (mode == ROCK_MODE_PROJECTION || mode == ROCK_MODE_POLICY);
+  const float recovered = rock_recovery_action(&recovery, frame, action,
+                                               driving && !current.centred);
+  if (recovered != action) {
+    action = recovered;
+    volts = rock_velocity_loop_volts(action, motor_velocity);
+  }
+  static bool said_gave_up = false;
+  if (recovery.gave_up != said_gave_up) {
+    said_gave_up = recovery.gave_up;
+    if (said_gave_up) Serial.println("rock: stall recovery gave up: centre the stick to re-arm it");
+  }
   // A centred stick: target velocity 0 whatever the controller said, as RockEnv.step holds action
   // 0. The controller still ran, so its state and the step's timing are a driving step's.
-  const bool centred = current.centred && !coast &&
-                       (mode == ROCK_MODE_PROJECTION || mode == ROCK_MODE_POLICY);
+  const bool centred = current.centred && driving;
   if (centred) {
     action = 0.0f;
     volts = rock_velocity_loop_volts(action, motor_velocity);

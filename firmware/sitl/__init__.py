@@ -43,15 +43,16 @@ def _sources():
     return sorted(files)
 
 
-def build(out_dir=None) -> dict:
-    """Compiles world.so and sketch.so (rock.ino as committed) with g++ into out_dir (default: a
-    temporary folder named by the sources' hash), the sketch paired with STATION_MAC."""
+def build(out_dir=None, recovery=True) -> dict:
+    """Compiles world.so and sketch.so (rock.ino as committed; recovery False: ROCK_RECOVERY 0) with
+    g++ into out_dir (default: a temporary folder named by the sources' hash), the sketch paired
+    with STATION_MAC."""
     if shutil.which("g++") is None:
         raise RuntimeError("sitl.build needs g++ on the PATH")
     digest = hashlib.sha256(b"".join(open(f, "rb").read() for f in _sources())).hexdigest()[:12]
     out_dir = out_dir or os.path.join(tempfile.gettempdir(), f"rock-sitl-{digest}")
     paths = {"world": os.path.join(out_dir, "world.so"),
-             "sketch": os.path.join(out_dir, "sketch.so")}
+             "sketch": os.path.join(out_dir, "sketch.so" if recovery else "sketch_0.so")}
     if all(os.path.exists(p) for p in paths.values()):  # reused while the sources are unchanged
         return paths
     os.makedirs(out_dir, exist_ok=True)
@@ -67,8 +68,11 @@ def build(out_dir=None) -> dict:
         f.write(firmware.secrets_file("24:6F:28:00:00:02"))
     flags = ["g++", "-std=c++17", "-O1", "-fPIC", "-shared", "-Wall", "-Wextra",
              "-Wno-unused-parameter"]
-    subprocess.run(flags + [os.path.join(SITL_DIR, "world.cpp"), "-o", paths["world"]], check=True)
-    subprocess.run(flags + ["-I", os.path.join(SITL_DIR, "include"), "-I", out_dir, "-I",
+    if not os.path.exists(paths["world"]):  # one world for both sketches: it may be loaded
+        subprocess.run(flags + [os.path.join(SITL_DIR, "world.cpp"), "-o", paths["world"]],
+                       check=True)
+    subprocess.run(flags + [f"-DROCK_RECOVERY={int(recovery)}", "-I",
+                            os.path.join(SITL_DIR, "include"), "-I", out_dir, "-I",
                             os.path.join(FIRMWARE, "rock"), os.path.join(SITL_DIR, "sketch.cpp"),
                             os.path.join(FIRMWARE, "rock", "model_data.cc"), "-o",
                             paths["sketch"]], check=True)
@@ -80,9 +84,9 @@ class Sitl:
     imu_quantize, imu_anchor_us, imu_nack_from_us / _until_us, imu_stall_from_us / _until_us,
     imu_reset_at_us, stretch_at_us with stretch_us, hang_at_us, motor_latency_us, motor_reset."""
 
-    def __init__(self, budget=None, build_dir=None):
+    def __init__(self, budget=None, build_dir=None, recovery=True):
         import deploy
-        self.paths = build(build_dir)
+        self.paths = build(build_dir, recovery)
         _ACTIVE[:] = [self]                 # the world is one per process: the newest owns it
         self.world = ctypes.CDLL(self.paths["world"], mode=ctypes.RTLD_GLOBAL)
         w = self.world
@@ -216,15 +220,15 @@ def pack_command(mode, stick, nonce, sequence) -> bytes:
 
 
 def parse_telemetry(data: bytes) -> dict:
-    """rock_core.h's RockTelemetry (29 bytes, packed, little-endian)."""
-    if len(data) != 29 or data[:2] != b"TK":
-        raise ValueError(f"telemetry of {len(data)} bytes starting {data[:2]!r}: expected 29, TK")
+    """rock_core.h's RockTelemetry (version 3: 32 bytes, packed, little-endian)."""
+    if len(data) != 32 or data[:3] != b"TK\x03":
+        raise ValueError(f"telemetry of {len(data)} bytes starting {data[:3]!r}: expected 32, TK 3")
     f = np.frombuffer(data[9:21], "<f4")
-    u = np.frombuffer(data[21:29], "<u2")
+    u = np.frombuffer(data[21:31], "<u2")
     return {"mode": data[3], "flags": data[4], "nonce": int.from_bytes(data[5:9], "little"),
             "battery_v": float(f[0]), "action": float(f[1]), "motor_velocity": float(f[2]),
             "sense_us": int(u[0]), "loop_us": int(u[1]), "inference_us": int(u[2]),
-            "overruns": int(u[3])}
+            "overruns": int(u[3]), "stall_kicks": int(u[4]), "stall_gave_up": bool(data[31])}
 
 
 class Station:

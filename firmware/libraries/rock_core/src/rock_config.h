@@ -56,6 +56,15 @@
 #define ROCK_JUMP_SPIN_MS 360
 #define ROCK_JUMP_START_ANGLE_RAD 3.141592653589793f
 
+// Stall recovery (robot.StallRecovery's defaults), in steps of the control period.
+#define ROCK_RECOVERY_REST_RAD_S 0.5f
+#define ROCK_RECOVERY_ERROR_RAD 0.25f
+#define ROCK_RECOVERY_KICK 1.0f
+#define ROCK_RECOVERY_RETRIES 5
+#define ROCK_RECOVERY_HOLD_STEPS 100
+#define ROCK_RECOVERY_KICK_STEPS 20
+#define ROCK_RECOVERY_CLEAR_STEPS 167
+
 // Safety and radio (the keys are in rock_secrets.h, kept out of git).
 #define ROCK_RADIO_TIMEOUT_MS 300
 #define ROCK_BATTERY_CUTOFF_V 20.0f

@@ -117,6 +117,55 @@ static inline float rock_projection_action(RockProjection* c, const float frame[
   return rock_clip(action, -1.0f, 1.0f);
 }
 
+// Stall recovery (robot.StallRecovery; docs/concepts/projection_controller.md, "The stall"): a
+// shell at rest (|gyro w| < ROCK_RECOVERY_REST_RAD_S) with a small projection error
+// (|e| < ROCK_RECOVERY_ERROR_RAD) while driving with the stick deflected is stalled; stalled for
+// ROCK_RECOVERY_HOLD_STEPS it kicks (ROCK_RECOVERY_KICK for ROCK_RECOVERY_KICK_STEPS), then hands
+// back; after ROCK_RECOVERY_RETRIES kicks with no ROCK_RECOVERY_CLEAR_STEPS rolling free between
+// them it gives up until the stick is centred. ROCK_RECOVERY 0 switches it off.
+#ifndef ROCK_RECOVERY
+#define ROCK_RECOVERY 1
+#endif
+struct RockRecovery {
+  uint32_t still, free, kicking, attempts;  // steps stalled, steps free, kick steps left, kicks
+  uint32_t fired;                           // kicks since boot
+  bool gave_up;
+};
+
+static inline void rock_recovery_reset(RockRecovery* r) {
+  r->still = r->free = r->kicking = r->attempts = r->fired = 0;
+  r->gave_up = false;
+}
+
+// The action to drive: the controller's action, or the kick. driving: a driving mode with the stick
+// deflected (false for a centred stick, stop and jump: the clock restarts and a give-up re-arms).
+static inline float rock_recovery_action(RockRecovery* r, const float frame[ROCK_OBS_FRAME],
+                                         float action, bool driving) {
+  if (!ROCK_RECOVERY) return action;
+  if (!driving) {
+    r->still = r->kicking = r->attempts = 0;
+    r->gave_up = false;
+    return action;
+  }
+  if (r->kicking > 0) { r->kicking--; return ROCK_RECOVERY_KICK; }
+  const float rolling = fabsf(frame[ROCK_OBS_GYRO_W_RAD_S] / ROCK_OBS_SCALE[ROCK_OBS_GYRO_W_RAD_S]);
+  const float motor = atan2f(frame[ROCK_OBS_SIN_MOTOR_ANGLE], frame[ROCK_OBS_COS_MOTOR_ANGLE]);
+  const float theta =
+      atan2f(frame[ROCK_OBS_SIN_PROJECTION_ANGLE], frame[ROCK_OBS_COS_PROJECTION_ANGLE]);
+  const bool stalled = rolling < ROCK_RECOVERY_REST_RAD_S &&
+                       fabsf(rock_wrap_pi(theta - motor)) < ROCK_RECOVERY_ERROR_RAD;
+  if (stalled) { r->still++; r->free = 0; } else { r->still = 0; r->free++; }
+  if (r->free >= ROCK_RECOVERY_CLEAR_STEPS) r->attempts = 0;
+  if (r->still < ROCK_RECOVERY_HOLD_STEPS || r->gave_up) return action;
+  r->still = 0;
+  r->gave_up = r->attempts >= ROCK_RECOVERY_RETRIES;
+  if (r->gave_up) return action;
+  r->attempts++;
+  r->fired++;
+  r->kicking = ROCK_RECOVERY_KICK_STEPS - 1;
+  return ROCK_RECOVERY_KICK;
+}
+
 // Radio: the station's command packet (ESP-NOW payload), little-endian.
 // Version 2, 17 bytes, the one the robot obeys:
 //   0-1 'R' 'K' | 2 version | 3 mode | 4-5 stick x, 6-7 stick y (int16, 1/32767)
@@ -251,7 +300,8 @@ static inline void rock_pack_command(uint8_t mode, float sx, float sy, uint32_t 
                          ROCK_FLAG_MOTOR_STALE | ROCK_FLAG_BATTERY_UNKNOWN)
 
 // Telemetry back to the station, about 10 Hz (every 8th step).
-#define ROCK_TELEMETRY_VERSION 2
+// Version 3 adds the stall recovery's kicks since boot and whether it has given up.
+#define ROCK_TELEMETRY_VERSION 3
 struct __attribute__((packed)) RockTelemetry {
   uint8_t magic[2];            // 'T' 'K'
   uint8_t version;             // ROCK_TELEMETRY_VERSION
@@ -265,8 +315,10 @@ struct __attribute__((packed)) RockTelemetry {
   uint16_t loop_us;            // the longest step from its start to its motor command,
   uint16_t inference_us;       // and the longest inference
   uint16_t overruns;           // steps that started late and were resynchronised, since boot
+  uint16_t stall_kicks;        // rock_recovery_action's kicks since boot (saturating)
+  uint8_t stall_gave_up;       // 1: recovery gave up (a robot against a wall), until re-armed
 };
-static_assert(sizeof(RockTelemetry) == 29, "the station reads this layout byte for byte");
+static_assert(sizeof(RockTelemetry) == 32, "the station reads this layout byte for byte");
 
 // Pairing. ESP-NOW encrypts only frames to a peer that is one device, with keys both sides share.
 // The keys come from rock_secrets.h or rock_config.h (deploy.py --robot-mac, random per pairing);
