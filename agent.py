@@ -56,8 +56,7 @@ class ActorCritic(nn.Module):
             return nn.Sequential(*layers, nn.Linear(size, 1))
         self.actor, self.critic = mlp(obs_size), mlp(obs_size)
         self.log_std = nn.Parameter(torch.full((1,), math.log(init_std)))
-        self.hidden, self.activation = tuple(hidden), activation
-        self.obs_size = obs_size
+        self.hidden, self.activation, self.obs_size = tuple(hidden), activation, obs_size
 
     def mean(self, obs):
         """The actor's mean action (B, 1) for observations (B, obs_size)."""

@@ -112,8 +112,7 @@ def export_int8(policy, calibration_obs, path=None, per_channel=True, equalize_a
     converter.optimizations = [tf.lite.Optimize.DEFAULT]
     converter.representative_dataset = lambda: ([row[None]] for row in calibration_obs)
     converter.target_spec.supported_ops = [tf.lite.OpsSet.TFLITE_BUILTINS_INT8]
-    converter.inference_input_type = tf.int8
-    converter.inference_output_type = tf.int8
+    converter.inference_input_type = converter.inference_output_type = tf.int8
     converter._experimental_disable_per_channel = not per_channel  # the per-tensor switch
     model_bytes = converter.convert()
     if path:

@@ -1,5 +1,5 @@
 """ROCK on paper, no simulator: its parameters, the motor model, the observation (paper Table 1),
-the projection angle (eq. 1-2), the reward, and the projection controller.
+the projection angle (eq. 1-2), the reward, the projection controller and the stall recovery.
 
     python -c "import robot; print(robot.projection_angle([0, 0, 0, 1], [1, 0]))"
 
@@ -31,39 +31,6 @@ OBS_HISTORY = 3
 OBS_SIZE = len(OBS_SPEC) * OBS_HISTORY
 OBS_SCALES = np.array([scale for _, scale in OBS_SPEC])
 OBS_INDEX = {name: i for i, (name, _) in enumerate(OBS_SPEC)}       # name -> column, newest frame
-
-FIRMWARE_BUDGET_US = {
-    "call": 1,                 # micros(), millis() and other short calls (est.)
-    "imu_report": 600,         # one GIRV report at 400 kHz: (5 + 19) bytes x 9 bits + driver (est.)
-    "imu_poll": 200,           # a poll that finds no report: the 4-byte header read (est.)
-    "imu_begin": 350_000,      # begin_I2C: i2chal_open's delay(300) and the reset advert (est.)
-    "i2c_probe": 50,           # an address-only write (est.)
-    "uart_byte": 87,           # 115200 8N1: 10 bits a byte, 86.8 us
-    "motor_latency": 0,        # the module's own time to answer: unknown, a fault sets it
-    "decide": 50,              # link, safety decision, observation: a few hundred flops (est.)
-    "inference_ram": 1000,     # 187,008 MACs with ESP-NN, weights in internal RAM (est., upper)
-    "inference_flash": 6500,   # the same, weights read through the flash cache (est.)
-    "radio_send": 50,          # esp_now_send queues the telemetry (est.)
-    "boot": 300_000,           # reset to setup(): ROM, bootloader, the Arduino core (est.)
-}
-"""us per call (firmware/README.md, "Timing budget"): firmware.sitl advances its clock by these."""
-
-
-def firmware_delay_s(mode="projection", model_in="ram", budget=FIRMWARE_BUDGET_US) -> float:
-    """Step start to the new motor voltage, by the budget: the angle read (7-byte velocity query,
-    11-byte reply, the angle's 11 bytes), the decision, inference (policy mode), 11-byte command."""
-    if mode not in ("projection", "policy") or model_in not in ("ram", "flash"):
-        raise ValueError(f"mode={mode!r} must be 'projection' or 'policy', model_in={model_in!r} "
-                         "'ram' or 'flash'")
-    byte_us = budget["uart_byte"]
-    angle_in_us = (7 + 11 + 11) * byte_us + budget["motor_latency"]
-    inference_us = budget[f"inference_{model_in}"] if mode == "policy" else 0
-    return (angle_in_us + budget["decide"] + inference_us + 11 * byte_us) * 1e-6
-
-
-FIRMWARE_DELAY_S = 0.003 * round(firmware_delay_s() / 0.003)
-"""firmware_delay_s() in projection mode (3.5 ms) on the 3 ms physics grid: 3 ms."""
-
 
 @dataclass
 class RockParams:
@@ -100,8 +67,9 @@ class RockParams:
     """One physics step; control_period_s must be a whole number of them."""
     firmware_loop: bool = False
     """Firmware loop: V from the step's start speed, action_delay_s late (False: V each substep)."""
-    action_delay_s: float = FIRMWARE_DELAY_S
-    """With firmware_loop, step start to the new voltage (FIRMWARE_DELAY_S); randomize: 0.5-2x."""
+    action_delay_s: float = 0.003
+    """With firmware_loop, step start to the new voltage: firmware.firmware_delay_s() (3.5 ms) on
+    the 3 ms physics grid (tests/test_firmware_files.py checks it); randomize: 0.5-2x."""
 
     def __post_init__(self):
         shell.check_ranges(self, {
@@ -292,24 +260,6 @@ def stick_command(vector):
     return v / deflection * min(max(deflection, STICK_PRECISE), STICK_FULL)
 
 
-def reset_options(options) -> dict:
-    """RockEnv.reset's options checked: position (finite x, y, m), yaw, motor_angle (rad), stick."""
-    options, allowed = dict(options or {}), {"command", "position", "motor_angle", "yaw"}
-    if set(options) - allowed:
-        raise ValueError(f"unknown reset options {sorted(set(options) - allowed)}; allowed: "
-                         f"{sorted(allowed)}")
-    xy = np.asarray(options.get("position", (0.0, 0.0)), dtype=float).reshape(-1)
-    if xy.shape != (2,) or not np.all(np.isfinite(xy)):
-        raise ValueError(f"reset position {options['position']!r} must be a finite (x, y) in m")
-    for name in ("yaw", "motor_angle"):
-        if name in options and not (isinstance(options[name], (int, float, np.number))
-                                    and math.isfinite(options[name])):
-            raise ValueError(f"reset {name}={options[name]!r} must be a finite angle in radians")
-    if "command" in options:
-        stick_command(options["command"])
-    return options
-
-
 def stick(direction, deflection=STICK_FULL) -> np.ndarray:
     """The stick vector deflection x the unit vector of direction (any non-zero 2-vector)."""
     if not 0.0 <= deflection <= STICK_FULL:
@@ -362,22 +312,6 @@ def reward_terms(velocity_xy, command, action, previous_action, motor_velocity,
     return {name: weights[name] * value * dt for name, value in raw.items()}
 
 
-def reward_weights(text: str) -> dict:
-    """REWARD_WEIGHTS with the "name=value,..." overrides of text (TrainConfig.reward)."""
-    weights = dict(REWARD_WEIGHTS)
-    for item in filter(None, text.split(",")):
-        name, _, value = item.partition("=")
-        if name not in weights:
-            raise ValueError(f"reward term {name!r} is not one of {sorted(weights)}")
-        try:
-            weights[name] = float(value)
-        except ValueError:
-            raise ValueError(f"TrainConfig.reward: {item!r} must be name=number") from None
-        if not math.isfinite(weights[name]):
-            raise ValueError(f"TrainConfig.reward: {item!r} must be a finite number")
-    return weights
-
-
 def projection_error(obs) -> np.ndarray:
     """wrap(theta - q) in [-pi, pi), newest frame of obs (B, OBS_SIZE): the angle left to turn."""
     obs, col = np.atleast_2d(obs), OBS_INDEX
@@ -422,29 +356,27 @@ class ProjectionController:
 class StallRecovery:
     """Stall recovery around any controller (docs/concepts/projection_controller.md, "The stall").
 
-    A shell at rest (|gyro w| < rest_rad_s) whose projection angle error is small (|e| < error_rad)
-    while the stick is deflected is stalled: an equilibrium of the closed loop near the w_z = 0
-    singularity, where the controller asks for almost nothing and nothing moves again. Stalled for
-    hold_s, it kicks: the action kick for kick_s, then hands back to the controller. After retries
-    kicks with no clear_s of rolling free between them it gives up (gave_up: a robot against a
-    wall stops kicking) until the stick is centred or reset(). fired counts the kicks. Pass the
-    operator's stick (robot.stick) each call; a centred one (the deliberate rest, which the
-    observation cannot show: it keeps the last command) never fires, and a driver that holds the
-    action at 0 for another reason (RockEnv's coasting, the firmware's stop and jump) passes one.
-    None: the observation's command, always deflected."""
+    Stalled: a shell at rest (|gyro w| < rest_rad_s) on its projection angle (|e| < error_rad), the
+    stick deflected: near the w_z = 0 singularity the controller asks for almost nothing and nothing
+    moves again. Stalled for hold_s, it kicks (the action kick for kick_s) and hands back; after
+    retries kicks with no clear_s rolling free between them it gives up (gave_up: a robot against a
+    wall) until the stick is centred or reset(). fired counts the kicks. The observation keeps the
+    last command, so the driver passes the operator's stick (robot.stick; None: deflected); a
+    centred one never fires, and a driver holding action 0 (coasting, stop, jump) passes one."""
 
     def __init__(self, controller, rest_rad_s=0.5, error_rad=0.25, hold_s=1.2, kick=1.0,
                  kick_s=0.24, retries=5, clear_s=2.0, dt_s=0.012):
-        self.controller, self.rest_rad_s, self.error_rad, self.kick = (controller, rest_rad_s,
-                                                                       error_rad, kick)
-        self.hold_s, self.kick_s, self.retries, self.clear_s, self.dt_s = (hold_s, kick_s, retries,
-                                                                           clear_s, dt_s)
+        self.controller, self.rest_rad_s, self.error_rad, self.kick = controller, rest_rad_s, \
+            error_rad, kick
+        self.hold_s, self.kick_s, self.clear_s, self.dt_s = hold_s, kick_s, clear_s, dt_s
+        self.retries = retries
+        if not isinstance(retries, int) or isinstance(retries, bool):
+            raise ValueError(f"StallRecovery.retries = {retries!r} must be an integer in [1, 100]")
         shell.check_ranges(self, {"rest_rad_s": (0.0, 24.0), "error_rad": (0.0, math.pi),
-                                  "hold_s": (0.012, 60.0), "kick": (-1.0, 1.0),
-                                  "kick_s": (0.012, 10.0), "retries": (1, 100),
-                                  "clear_s": (0.012, 60.0), "dt_s": (1e-3, 1.0)})
-        self.steps = {name: max(1, round(getattr(self, name) / dt_s))
-                      for name in ("hold_s", "kick_s", "clear_s")}
+                                  "kick": (-1.0, 1.0), "retries": (1, 100), "dt_s": (1e-3, 1.0)})
+        shell.check_ranges(self, {"hold_s": (dt_s, 60.0), "kick_s": (dt_s, 10.0),
+                                  "clear_s": (dt_s, 60.0)})
+        self.steps = {k: round(getattr(self, k) / dt_s) for k in ("hold_s", "kick_s", "clear_s")}
         self.reset()
 
     def reset(self):
@@ -458,7 +390,7 @@ class StallRecovery:
         if obs.shape != (OBS_SIZE,) or not np.all(np.isfinite(obs)):
             raise ValueError(f"observation {obs!r} must be {OBS_SIZE} finite values")
         action = self.controller(obs)   # every step: its state and its timing stay a driving step's
-        if stick is not None and math.hypot(*stick) < STICK_DEAD_ZONE:
+        if stick is not None and math.hypot(*stick) < STICK_DEAD_ZONE:        # re-armed
             self.still = self.kicking = self.attempts = 0
             self.gave_up = False
             return action

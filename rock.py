@@ -49,9 +49,8 @@ class RockEnv(gymnasium.Env):
         p.setGravity(0, 0, -9.81, physicsClientId=cid)
         p.setPhysicsEngineParameter(fixedTimeStep=prm.physics_dt_s, numSubSteps=1,
                                     physicsClientId=cid)
-        n_around, n_rings = prm.collision_resolution
-        self.collision_mesh = shell.make_shell(replace(prm.shape, n_around=n_around,
-                                                       n_rings=n_rings))
+        around, rings = prm.collision_resolution
+        self.collision_mesh = shell.make_shell(replace(prm.shape, n_around=around, n_rings=rings))
         self.shell_shape = p.createCollisionShape(         # a vertex list becomes its convex hull
             p.GEOM_MESH, vertices=self.collision_mesh.vertices.tolist(), physicsClientId=cid)
         self.shell_visual = -1 if render_mode is None else p.createVisualShape(
@@ -80,12 +79,9 @@ class RockEnv(gymnasium.Env):
                 heightfieldData=shifted.reshape(-1).tolist(), numHeightfieldRows=n,
                 numHeightfieldColumns=n, physicsClientId=cid, **reuse)
             if first:
-                self.ground = p.createMultiBody(0, self.terrain_shape, physicsClientId=cid,
-                                                basePosition=[0, 0, self.ground_offset_m])
-            else:
-                p.resetBasePositionAndOrientation(self.ground, [0, 0, self.ground_offset_m],
-                                                  [0, 0, 0, 1], physicsClientId=cid)
-            self.terrain_heights = heights
+                self.ground = p.createMultiBody(0, self.terrain_shape, physicsClientId=cid)
+            p.resetBasePositionAndOrientation(self.ground, [0, 0, self.ground_offset_m],
+                                              [0, 0, 0, 1], physicsClientId=cid)
         p.changeDynamics(self.ground, -1, lateralFriction=1.0, physicsClientId=cid)
 
     def _build_robot(self, rng):
@@ -138,7 +134,7 @@ class RockEnv(gymnasium.Env):
         if self._closed:
             raise RuntimeError("RockEnv.reset() after close(): make a new RockEnv")
         super().reset(seed=seed)
-        options = robot.reset_options(options)                     # checked before any work
+        options = _reset_options(options)                          # checked before any work
         rng, cid = self.np_random, self.client
         if self.ground is None or self.task.terrain == "rough":
             self._build_ground()
@@ -155,14 +151,13 @@ class RockEnv(gymnasium.Env):
             self.direction = np.array([np.cos(angle), np.sin(angle)])
         else:                                     # a centred stick at reset: coast, facing +x
             self.set_command(options["command"])
-        self.steps = 0
+        self.steps, self.last_action, self.last_motor_velocity, self.volts = 0, 0.0, 0.0, 0.0
         self.next_command_step, self.waypoint, self.tape = self._command_interval(rng), None, None
         if self.task.command_mode == "tape" and "command" not in options:
             self.tape = np.asarray(position[:2]), self.direction
         if self.task.command_mode == "waypoints" and "command" not in options:
             self._next_waypoint(np.asarray(position[:2]), rng)
             self.next_command_step = None
-        self.last_action, self.last_motor_velocity, self.volts = 0.0, 0.0, 0.0
         self.mean_velocity, self.coast_phase = np.zeros(2), 0  # drawn last: earlier draws unchanged
         if self.task.coast_steps and self.task.coast_random_phase:
             self.coast_phase = int(rng.integers(self.task.coast_period))
@@ -199,10 +194,9 @@ class RockEnv(gymnasium.Env):
             if np.all(np.abs(target) <= limit):
                 self.waypoint, self.direction = target, robot.unit_command(target - position_xy)
                 return
-        raise ValueError(f"no waypoint {self.task.waypoint_distance_m} m from "
-                         f"{position_xy.round(2)} fits within +-{limit} m (terrain_size_m="
-                         f"{self.task.terrain_size_m}) in {attempts} tries; use shorter "
-                         "waypoint_distance_m or a larger terrain")
+        raise ValueError(f"no waypoint {distances} m from {position_xy.round(2)} fits within "
+                         f"+-{limit} m (terrain_size_m={self.task.terrain_size_m}) in {attempts} "
+                         "tries; use shorter waypoint_distance_m or a larger terrain")
 
     def _update_command(self):
         """The operator after a step: a new direction when its time is up; tape or waypoint."""
@@ -392,6 +386,24 @@ class RockEnv(gymnasium.Env):
         if not self._closed:
             p.disconnect(physicsClientId=self.client)
             self._closed = True
+
+
+def _reset_options(options) -> dict:
+    """reset's options checked: position (finite x, y, m), yaw, motor_angle (rad), stick."""
+    options, allowed = dict(options or {}), {"command", "position", "motor_angle", "yaw"}
+    if set(options) - allowed:
+        raise ValueError(f"unknown reset options {sorted(set(options) - allowed)}; allowed: "
+                         f"{sorted(allowed)}")
+    xy = np.asarray(options.get("position", (0.0, 0.0)), dtype=float).reshape(-1)
+    if xy.shape != (2,) or not np.all(np.isfinite(xy)):
+        raise ValueError(f"reset position {options['position']!r} must be a finite (x, y) in m")
+    for name in ("yaw", "motor_angle"):
+        if name in options and not (isinstance(options[name], (int, float, np.number))
+                                    and math.isfinite(options[name])):
+            raise ValueError(f"reset {name}={options[name]!r} must be a finite angle in radians")
+    if "command" in options:
+        robot.stick_command(options["command"])
+    return options
 
 
 def _display_available() -> bool:

@@ -108,7 +108,23 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.activation = {self.activation!r} is not one of "
                              f"{sorted(agent.ACTIVATIONS)}")
         agent.hidden_sizes(self.hidden)
-        robot.reward_weights(self.reward)
+        reward_weights(self.reward)
+
+
+def reward_weights(text: str) -> dict:
+    """robot.REWARD_WEIGHTS with the "name=value,..." overrides of text (TrainConfig.reward)."""
+    weights = dict(robot.REWARD_WEIGHTS)
+    for item in filter(None, text.split(",")):
+        name, _, value = item.partition("=")
+        if name not in weights:
+            raise ValueError(f"reward term {name!r} is not one of {sorted(weights)}")
+        try:
+            weights[name] = float(value)
+        except ValueError:
+            raise ValueError(f"TrainConfig.reward: {item!r} must be name=number") from None
+        if not math.isfinite(weights[name]):
+            raise ValueError(f"TrainConfig.reward: {item!r} must be a finite number")
+    return weights
 
 
 def compute_gae(rewards, values, next_values, terminated, truncated, gamma, lam):
@@ -164,7 +180,7 @@ def robot_specs(config: TrainConfig, seed_offset: int = 0) -> list:
     terrains, modes = config.terrains.split(","), config.command_modes.split(",")
     low = robot.STICK_PRECISE if config.gaits else 1.0             # the stick's range: [low, 1]
     return [({"terrain": terrains[i % len(terrains)], "command_mode": modes[i % len(modes)],
-              "randomize": config.randomize, "reward_weights": robot.reward_weights(config.reward),
+              "randomize": config.randomize, "reward_weights": reward_weights(config.reward),
               "stick_range": (low, 1.0), **({} if config.coast else {"coast_steps": 0})},
              config.seed + 1000 * i + seed_offset) for i in range(config.num_envs)]
 

@@ -8,7 +8,7 @@ projection controller, or the int8 model in the host's TFLite Micro).
     python examples/firmware_loop.py --modes policy --stick 1        # at full stick
 
 In policy mode the weights are read from flash (firmware/README.md, "Where the model lives"):
-the budget's 6.5 ms of inference (robot.FIRMWARE_BUDGET_US) puts the voltage about 10 ms into the
+the budget's 6.5 ms of inference (firmware.FIRMWARE_BUDGET_US) puts the voltage about 10 ms into the
 12 ms step.
 """
 import contextlib

@@ -110,8 +110,9 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
         stick=None, on_step=None, render_mode=None, recovery=True) -> dict:
     """One lap, the operator's stick at deflection stick (robot.STICK_PRECISE: the precise gait;
     None: the operator's choice for the ground, operator_stick), the controller wrapped in
-    robot.StallRecovery unless recovery is False (its kicks: "stall_kicks"); on_step(env), if given, after
-    every step (examples/animation.py films the lap with it, render_mode "rgb_array"). Returns
+    robot.StallRecovery unless recovery is False (its kicks: "stall_kicks"); on_step(env), if
+    given, after every step (examples/animation.py films the lap with it, render_mode "rgb_array").
+    Returns
     its figures, the path (N, 2), the cross-track error along it and (plot) the figure and its
     file."""
     if operator not in ("tape", "corners"):

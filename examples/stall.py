@@ -3,7 +3,8 @@
     python examples/stall.py --seed 1                          # the controller, recovery off
     python examples/stall.py policy --seed 1                   # the shipped policy
     python examples/stall.py policy --laps 40                  # seeds 0-39, without and with it
-    python examples/stall.py --laps 40 --first-seed 40         # the controller on seeds 40-79
+    python examples/stall.py --laps 40 --first-seed 40         # seeds 40-79
+    python examples/stall.py --docs                            # docs/stall_recovery.png
 
 At a corner the corners operator turns the command by 90 degrees. A shell rolling along an edge
 has its motor axis w roughly across the edge, so the new command lies near the axis, the direction
@@ -164,8 +165,62 @@ def laps(controllers=("policy", "projection"), seeds=40, first_seed=0, stick=rob
     return rows
 
 
+def figure(controller="projection", seed=1, operator="corners", stick=robot.STICK_PRECISE,
+           out_dir=None) -> dict:
+    """One lap without stall recovery and the same with it (one lap each, as this CPU runs it):
+    the paths, and the rolling rate, the angle error and the action about the first kick."""
+    import matplotlib.pyplot as plt
+    laps = {}
+    for on in (False, True):
+        recovery = robot.StallRecovery(make_controller(controller))
+        recorder = Recorder(recovery if on else recovery.controller)
+        kicks = []
+        lap = rectangle.run(recorder, seed=seed, plot=False, operator=operator, stick=stick,
+                            recovery=False, on_step=lambda env: kicks.append(recovery.fired))
+        laps[on] = (lap, recorder.steps, np.diff(kicks, prepend=0) > 0)
+    fig, (top, series) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [1, 1.4]})
+    closed = np.vstack([rectangle.CORNERS, rectangle.CORNERS[:1]])
+    top.plot(closed[:, 0], closed[:, 1], color="tab:blue", lw=6, alpha=0.3, label="tape")
+    for on, color, style in ((True, "goldenrod", "-"), (False, "tab:red", "--")):
+        lap, _, kicked = laps[on]
+        label = f"recovery {'on' if on else 'off'}: " + (f"lap in {lap['time_s']:.1f} s" if
+                                                         lap["completed"] else "no lap")
+        top.plot(*lap["path"].T, color=color, ls=style, lw=1.2, label=label)
+        if on:
+            top.plot(*lap["path"][1:][kicked].T, "k^", ms=7, label="kick")
+        elif not lap["completed"]:
+            top.plot(*lap["path"][-1], "x", color=color, ms=10, mew=2, label="at rest from here")
+    top.set_aspect("equal")
+    top.set_xlabel("x (m)")
+    top.set_ylabel("y (m)")
+    top.legend(loc="center", fontsize=8)
+    _, steps, kicked = laps[True]
+    obs = np.stack([o for o, _ in steps])
+    t = np.arange(len(obs)) * robot.RockParams().control_period_s
+    first = int(np.argmax(kicked)) if kicked.any() else len(obs) // 2
+    window = slice(max(0, first - 250), min(len(obs), first + 150))
+    gyro = robot.OBS_INDEX["gyro_w_rad_s"]
+    series.plot(t[window], np.abs(obs[window, gyro] / robot.OBS_SCALES[gyro]), label="|rolling| "
+                "(rad/s)")
+    series.plot(t[window], np.abs(robot.projection_error(obs[window])), label="|angle error| (rad)")
+    series.plot(t[window], [a for _, a in steps[window]], label="action")
+    series.axhline(recovery.rest_rad_s, color="grey", ls=":", lw=1)
+    series.axvspan(t[first] - recovery.hold_s, t[first], color="grey", alpha=0.15,
+                   label=f"stalled for hold_s = {recovery.hold_s} s")
+    series.axvspan(t[first], t[first] + recovery.kick_s, color="goldenrod", alpha=0.3,
+                   label=f"kick {recovery.kick:g} for kick_s = {recovery.kick_s} s")
+    series.set_title("recovery on, about its first kick (dotted: rest_rad_s)", fontsize=9)
+    series.set_xlabel("time (s)")
+    series.set_ylim(-1.1, 3.0)
+    series.legend(fontsize=8, loc="upper left")
+    fig.suptitle(f"{controller}, {operator} operator, seed {seed}, stick {stick:g}: the stall and "
+                 "its escape (one lap each)")
+    return {"laps": {on: lap for on, (lap, _, _) in laps.items()}, "figure": fig,
+            "plot": examples.save(fig, out_dir, "stall", "stall_recovery.png")}
+
+
 if __name__ == "__main__":
-    parser = examples.cli(__doc__, outputs=False)
+    parser = examples.cli(__doc__)
     parser.set_defaults(seed=1)
     parser.add_argument("controller", nargs="?", default="projection",
                         help="projection (default), policy, int8 or a checkpoint (*.pt); with "
@@ -188,7 +243,11 @@ if __name__ == "__main__":
             parser.error(f"controller {name!r}: projection, policy, int8 or a *.pt file")
     if args.laps < 0 or args.jobs < 1:
         parser.error(f"--laps {args.laps} must be >= 0 and --jobs {args.jobs} >= 1")
-    if args.laps:
+    if args.docs or args.out_dir:
+        examples.script_backend()
+        print(figure(args.controller, args.seed, args.operator, args.stick,
+                     examples.DOCS if args.docs else args.out_dir)["plot"])
+    elif args.laps:
         print(f"seeds {args.first_seed}-{args.first_seed + args.laps - 1}, stick {args.stick}\n"
               "| controller | recovery | operator | laps | missed seeds | kicks | lap time (s) | "
               "cross-track RMS (m) | lap time, cross-track ratios (seeds both complete) |\n"

@@ -13,6 +13,34 @@ import numpy as np
 
 import robot
 
+FIRMWARE_BUDGET_US = {
+    "call": 1,                 # micros(), millis() and other short calls (est.)
+    "imu_report": 600,         # one GIRV report at 400 kHz: (5 + 19) bytes x 9 bits + driver (est.)
+    "imu_poll": 200,           # a poll that finds no report: the 4-byte header read (est.)
+    "imu_begin": 350_000,      # begin_I2C: i2chal_open's delay(300) and the reset advert (est.)
+    "i2c_probe": 50,           # an address-only write (est.)
+    "uart_byte": 87,           # 115200 8N1: 10 bits a byte, 86.8 us
+    "motor_latency": 0,        # the module's own time to answer: unknown, a fault sets it
+    "decide": 50,              # link, safety decision, observation: a few hundred flops (est.)
+    "inference_ram": 1000,     # 187,008 MACs with ESP-NN, weights in internal RAM (est., upper)
+    "inference_flash": 6500,   # the same, weights read through the flash cache (est.)
+    "radio_send": 50,          # esp_now_send queues the telemetry (est.)
+    "boot": 300_000,           # reset to setup(): ROM, bootloader, the Arduino core (est.)
+}
+"""us per call (README.md, "Timing budget"): firmware.sitl advances its clock by these."""
+
+
+def firmware_delay_s(mode="projection", model_in="ram", budget=FIRMWARE_BUDGET_US) -> float:
+    """Step start to the new motor voltage, by the budget: the angle read (7-byte velocity query,
+    11-byte reply, the angle's 11 bytes), the decision, inference (policy mode), 11-byte command."""
+    if mode not in ("projection", "policy") or model_in not in ("ram", "flash"):
+        raise ValueError(f"mode={mode!r} must be 'projection' or 'policy', model_in={model_in!r} "
+                         "'ram' or 'flash'")
+    angle_in_us = (7 + 11 + 11) * budget["uart_byte"] + budget["motor_latency"]
+    inference_us = budget[f"inference_{model_in}"] if mode == "policy" else 0
+    return (angle_in_us + budget["decide"] + inference_us + 11 * budget["uart_byte"]) * 1e-6
+
+
 ARENA_MARGIN = 1.25
 """The firmware's arena: the host's measurement times this (pointers: 8 bytes here, 4 on ESP32)."""
 RESOLVER_CALLS = {"FULLY_CONNECTED": "AddFullyConnected", "RELU": "AddRelu", "TANH": "AddTanh",

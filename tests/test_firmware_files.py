@@ -6,6 +6,7 @@ import pytest
 
 import agent
 import firmware
+import robot
 
 
 def test_files_are_written_together_or_not_at_all(tmp_path):
@@ -31,3 +32,9 @@ def test_pairing_secrets_keep_their_keys_and_check_the_mac():
     assert "{0x24, 0x6F, 0x28, 0xAA, 0xBB, 0xCD}" in again
     with pytest.raises(ValueError, match="robot_mac"):
         firmware.secrets_file("24:6F:28")
+
+
+def test_the_simulators_firmware_delay_is_the_budgets_on_the_physics_grid():
+    # RockParams.action_delay_s: projection mode's 3.53 ms by the budget, on the 3 ms grid.
+    grid = robot.RockParams().physics_dt_s
+    assert robot.RockParams().action_delay_s == grid * round(firmware.firmware_delay_s() / grid)

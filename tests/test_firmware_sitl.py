@@ -7,6 +7,7 @@ import shutil
 import numpy as np
 import pytest
 
+import firmware
 import robot
 import rock
 from firmware import sitl
@@ -60,7 +61,7 @@ def test_sitl_and_the_simulators_firmware_loop_apply_the_voltage_alike():
     # start, applied action_delay_s later) against the sketch: same pose, same projection
     # controller, IMU reports unquantised and on the steps' grid. The delay comes from the one
     # budget: projection mode's 3.53 ms lands on the same 3 ms physics step as its default.
-    assert round(robot.firmware_delay_s() / 0.003) == round(robot.RockParams().action_delay_s /
+    assert round(firmware.firmware_delay_s() / 0.003) == round(robot.RockParams().action_delay_s /
                                                              0.003) == 1
     s, log, _, _ = drive(0.75, setup=lambda s: s.set("imu_quantize", 0))
     env = rock.RockEnv(coast_steps=0, max_lean_deg=30.0,
@@ -107,8 +108,8 @@ CENTRED = 0x80                          # rock_core.h's ROCK_FLAG_CENTRED
 def step_of_check(mode, checks):
     """For each physics check (3 ms apart from t = 0, the sketch run 1.5 ms past it), the control
     step whose voltage the module holds then: a step starts on every 4th check and its voltage
-    arrives robot.firmware_delay_s (weights in flash, as rock.ino keeps them) after its start."""
-    delay_ms = robot.firmware_delay_s(MODE_NAMES[mode], "flash") * 1e3
+    arrives firmware.firmware_delay_s (weights in flash, as rock.ino keeps them) after its start."""
+    delay_ms = firmware.firmware_delay_s(MODE_NAMES[mode], "flash") * 1e3
     first = math.ceil((delay_ms - 1.5) / 3)                 # the first check that sees it
     return (np.arange(checks) - first) // 4
 
@@ -133,7 +134,7 @@ def test_a_centred_stick_holds_target_velocity_zero_within_one_step(mode):
     gap = np.abs(volts - target_zero)
     # A step starts within 12 ms of the packet's arrival and its voltage is in firmware_delay_s
     # later: from then on every check holds target 0.
-    held = t >= arrived_s + PERIOD_S + robot.firmware_delay_s(MODE_NAMES[mode], "flash")
+    held = t >= arrived_s + PERIOD_S + firmware.firmware_delay_s(MODE_NAMES[mode], "flash")
     assert driving[held].all(), "the motor coasted after the stick was centred"
     assert gap[held].max() < 1e-4, (f"after the stick was centred the motor's voltage is up to "
                                     f"{gap[held].max():.2f} V from the velocity loop's with "

@@ -10,6 +10,7 @@ import pytest
 
 import robot
 import rock
+import train
 from examples import compare
 
 
@@ -104,11 +105,11 @@ def test_reward_terms_by_hand():
     )
     assert fast["direction"] == pytest.approx(100 * 0.5 * 0.012)         # capped at 0.5 m/s
     assert terms["drift"] == 0.0                                      # not the authors': off
-    weights = robot.reward_weights("drift=-200")
+    weights = train.reward_weights("drift=-200")
     drifting = robot.reward_terms(np.array([0.3, 0.4]), np.array([1.0, 0.0]), 0, 0, 0, 0, 0,
                                  weights, 0.012, mean_velocity_xy=np.array([0.3, -0.1]))
     assert drifting["drift"] == pytest.approx(-200 * 0.1 * 0.012)     # the averaged sideways part
-    weights = robot.reward_weights("heading=-30")
+    weights = train.reward_weights("heading=-30")
     for mean, expected in (((0.3, 0.0), 0.0), ((0.1, -0.1), 0.25), ((-0.2, 0.0), 1.0),
                            ((0.03, 0.0), 1.0)):        # slower than 0.05 m/s: standing still
         terms = robot.reward_terms(np.array([0.3, 0.4]), np.array([1.0, 0.0]), 0, 0, 0, 0, 0,
@@ -117,7 +118,7 @@ def test_reward_terms_by_hand():
 
 
 def test_cross_track_is_the_distance_from_the_tape():
-    weights = robot.reward_weights("cross_track=-100")
+    weights = train.reward_weights("cross_track=-100")
     for mode in ("tape", "direction"):
         env = rock.RockEnv(terrain="flat", coast_steps=0, command_mode=mode,
                            reward_weights=weights)
@@ -141,7 +142,7 @@ def test_cross_track_is_the_distance_from_the_tape():
 
 def test_drift_averages_the_velocity_over_drift_time():
     env = rock.RockEnv(terrain="flat", coast_steps=0,
-                       reward_weights=robot.reward_weights("drift=-200"))
+                       reward_weights=train.reward_weights("drift=-200"))
     try:
         env.reset(seed=2)
         mean, alpha = np.zeros(2), 0.012 / robot.DRIFT_TIME_S

@@ -154,7 +154,7 @@ def test_ship_keeps_the_policy_and_drops_the_optimiser(tmp_path):
 
 
 def test_reward_override_names_are_checked():
-    assert robot.reward_weights("misalignment=-20")["misalignment"] == -20.0
+    assert train.reward_weights("misalignment=-20")["misalignment"] == -20.0
     with pytest.raises(ValueError, match="speed"):
         train.TrainConfig(reward="speed=1")
 

@@ -144,7 +144,7 @@ plt.show()
 # %%
 gamma = 0.995
 settings = agent.load_checkpoint(agent.SHIPPED_POLICY)["config"]        # the run's TrainConfig
-weights = robot.reward_weights(settings["reward"])
+weights = train.reward_weights(settings["reward"])
 fig, axes = plt.subplots(1, 3, figsize=(13, 3.2), sharey=True)
 for ax, (terrain, randomize) in zip(axes, (("flat", False), ("flat", True), ("rough", True))):
     env = rock.RockEnv(terrain=terrain, randomize=randomize, coast_steps=0, episode_s=20.0,

@@ -5,7 +5,7 @@ the stand-ins of firmware/sitl/include, steering the simulated robot (rock.RockE
 print(s.serial())"
 
 The sketch runs as a coroutine in world.cpp on virtual time: each call it makes costs its entry of
-robot.FIRMWARE_BUDGET_US. The world keeps what outlives a reboot (motor module, BNO085, radio);
+firmware.FIRMWARE_BUDGET_US. The world keeps what outlives a reboot (motor module, BNO085, radio);
 each boot loads a fresh copy of the sketch; inference runs in the host's TFLite Micro.
 """
 import ctypes
@@ -23,6 +23,7 @@ import robot
 
 SITL_DIR = os.path.dirname(os.path.abspath(__file__))
 FIRMWARE = os.path.dirname(SITL_DIR)
+CORE = os.path.join(FIRMWARE, "libraries", "rock_core", "src")
 STATION_MAC = "24:6F:28:00:00:01"
 """The station the world's radio speaks as (world.cpp); the SITL build pairs the sketch with it."""
 STOP, PROJECTION, POLICY = 0, 1, 2
@@ -33,10 +34,9 @@ _ACTIVE, _BOOTS, _HANDLES = [], itertools.count(), set()
 
 
 def _sources():
-    core = os.path.join(FIRMWARE, "libraries", "rock_core", "src")
     files = [os.path.join(FIRMWARE, "rock", name) for name in ("rock.ino", "model_data.cc",
                                                               "model_data.h")]
-    files += [os.path.join(core, name) for name in ("rock_core.h", "rock_config.h")]
+    files += [os.path.join(CORE, name) for name in ("rock_core.h", "rock_config.h")]
     for folder, _, names in os.walk(SITL_DIR):
         files += [os.path.join(folder, n) for n in sorted(names)
                   if n.endswith((".h", ".hpp", ".cpp"))]
@@ -56,10 +56,9 @@ def build(out_dir=None, recovery=True) -> dict:
     if all(os.path.exists(p) for p in paths.values()):  # reused while the sources are unchanged
         return paths
     os.makedirs(out_dir, exist_ok=True)
-    core = os.path.join(FIRMWARE, "libraries", "rock_core", "src")
-    shutil.copy(os.path.join(core, "rock_core.h"), out_dir)  # its #include finds the patched config
+    shutil.copy(os.path.join(CORE, "rock_core.h"), out_dir)  # its #include finds the patched config
     mac = ", ".join(f"0x{b:02X}" for b in firmware.parse_mac(STATION_MAC))
-    config = open(os.path.join(core, "rock_config.h")).read().split("\n")
+    config = open(os.path.join(CORE, "rock_config.h")).read().split("\n")
     config = [f"static const uint8_t ROCK_STATION_MAC[6] = {{{mac}}};" if line.startswith(
               "static const uint8_t ROCK_STATION_MAC") else line for line in config]
     with open(os.path.join(out_dir, "rock_config.h"), "w") as f:
@@ -103,7 +102,7 @@ class Sitl:
         w.sitl_set_world.argtypes = [ctypes.POINTER(ctypes.c_float)] * 2 + [ctypes.c_float] * 3
         w.sitl_infer_output.argtypes = [ctypes.c_int8]
         w.sitl_power_on()
-        budget = dict(robot.FIRMWARE_BUDGET_US if budget is None else budget)
+        budget = dict(firmware.FIRMWARE_BUDGET_US if budget is None else budget)
         names = []
         while (name := w.sitl_cost_name(len(names))) is not None:
             names.append(name.decode())
@@ -128,7 +127,6 @@ class Sitl:
         if self.sketch._handle in _HANDLES:
             raise RuntimeError(f"{copy} was loaded before: the sketch would not start afresh")
         _HANDLES.add(self.sketch._handle)
-        self.flash_model = ctypes.addressof(ctypes.c_ubyte.in_dll(self.sketch, "g_rock_model"))
         self.model_len = ctypes.c_uint.in_dll(self.sketch, "g_rock_model_len").value
         self.world.sitl_boot(self.sketch.sitl_setup, self.sketch.sitl_loop)
         self.boots += 1
@@ -237,9 +235,8 @@ class Station:
     one replayed with probability replay. silent stops sending; fixed_mode, if set, beats mode."""
 
     def __init__(self, period_ms=20, loss=0.0, delay_us=1000, replay=0.0, seed=0):
-        self.period_us, self.loss, self.delay_us, self.replay = period_ms * 1000, loss, delay_us, \
-            replay
-        self.rng = np.random.default_rng(seed)
+        self.period_us, self.loss, self.delay_us = period_ms * 1000, loss, delay_us
+        self.replay, self.rng = replay, np.random.default_rng(seed)
         self.nonce, self.sequence, self.next_us, self.sent = 0, 0, 0, []
         self.mode, self.stick, self.silent, self.fixed_mode = STOP, (1.0, 0.0), False, None
         self.last_delivery_us, self.heard = None, []     # heard: (time_us, telemetry) packets
@@ -287,12 +284,10 @@ def cosimulate(env, sitl: Sitl, station: Station, seconds, operator=None, batter
     start = sitl.now_us()  # start_us: the world time of t_s = 0
     sitl.set("imu_anchor_us", start)        # reports on the steps' grid, as the simulator sees
     pending = sorted(events, key=lambda e: e[0])
-    held, released = [], not hold
+    held, released, k = [], not hold, 0
     log = {"check_t_s": [], "volts": [], "sensors": [], "t_s": [], "position": []}
-    k = 0
     while k * dt_us < seconds * 1e6:
-        t_k = start + k * dt_us
-        t_s = k * dt_us * 1e-6
+        t_k, t_s = start + k * dt_us, k * dt_us * 1e-6
         while pending and pending[0][0] <= t_s:
             pending.pop(0)[1](sitl, station)
         if operator is not None:

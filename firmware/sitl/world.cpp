@@ -1,7 +1,7 @@
 // world.cpp: the simulated world the host-compiled rock.ino runs in (firmware/README.md, "The
 // firmware in the loop").
 // Virtual time advances only by the cost of each call the sketch makes (world_cost, the table
-// robot.FIRMWARE_BUDGET_US). The sketch runs as a coroutine (ucontext): it runs until the host's
+// firmware.FIRMWARE_BUDGET_US). The sketch runs as a coroutine (ucontext): it runs until the host's
 // horizon, then the host steps the physics and sets the sensors, and resumes it. The motor module,
 // the BNO085 and the radio live here, so they outlive a reboot of the sketch.
 #include <math.h>

@@ -5,7 +5,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-// The costs of the calls the sketch makes, microseconds: robot.FIRMWARE_BUDGET_US, sent by the host
+// The costs of the calls the sketch makes, microseconds: firmware.FIRMWARE_BUDGET_US, sent by the host
 // (firmware.sitl) in this order (sitl_cost_names lists them).
 #define SITL_COSTS(X) X(call) X(imu_report) X(imu_poll) X(imu_begin) X(i2c_probe) \
   X(uart_byte) X(motor_latency) X(decide) X(inference_ram) X(inference_flash) X(radio_send) \
