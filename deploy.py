@@ -43,13 +43,16 @@ def _tflm():
     return runtime
 
 
-def rollout_observations(controller, episodes=4, seed=20_000,
-                         terrains=("rough", "flat")) -> np.ndarray:
-    """Observations (N, 45) met in closed loop: what the int8 model will see on the robot."""
+def rollout_observations(controller, episodes=4, seed=20_000, terrains=("rough", "flat"),
+                         sticks=(robot.STICK_FULL,)) -> np.ndarray:
+    """Observations (N, 45) met in closed loop: what the int8 model will see on the robot; episode
+    k on terrains[k % T] at the stick sticks[k // T % S] (the raw controller: no stall recovery)."""
     rows = []
     for k in range(episodes):
+        stick = sticks[k // len(terrains) % len(sticks)]
         env = rock.RockEnv(terrain=terrains[k % len(terrains)], randomize=True, coast_steps=100,
-                           coast_random_phase=False)  # each starts at rest, as the authors' do
+                           coast_random_phase=False,  # each starts at rest, as the authors' do
+                           stick_range=(stick, stick))
         obs, _ = env.reset(seed=seed + k)
         if hasattr(controller, "reset"):
             controller.reset()
@@ -258,7 +261,8 @@ def write_firmware(model_bytes, out_dir=FIRMWARE_DIR, source="(bytes)",
 
 VARIANTS = {"per-tensor": (False, 0.0), "per-channel": (True, 0.0),
             "per-channel, equalised": (True, 0.5)}   # name -> (per_channel, equalize_alpha)
-SHIPPED_VARIANT = "per-channel, equalised"  # what main ships: the most accurate (docs/RESULTS.md)
+SHIPPED_VARIANT = "per-tensor"  # the most accurate of those robust to a one-terrain calibration
+# (examples/int8_calibration.py; docs/RESULTS.md, "int8 export")
 
 
 def compare_variants(policy, calibration_obs, held_out_obs, variants=VARIANTS) -> dict:
@@ -282,8 +286,9 @@ def main(checkpoint, station_mac="FF:FF:FF:FF:FF:FF", robot_mac=None, out_dir="r
     if robot_mac is not None:
         firmware.parse_mac(robot_mac, "robot_mac")
     policy = agent.load_policy(checkpoint)
-    calibration = rollout_observations(policy, episodes=4, seed=20_000)
-    held_out = rollout_observations(policy, episodes=4, seed=30_000)
+    both = (robot.STICK_FULL, robot.STICK_PRECISE)               # both gaits, both terrains
+    calibration = rollout_observations(policy, episodes=4, seed=20_000, sticks=both)
+    held_out = rollout_observations(policy, episodes=4, seed=30_000, sticks=both)
     variants = compare_variants(policy, calibration, held_out)
     report = {name: errors for name, (_, errors) in variants.items()}
     model_bytes, errors = variants[SHIPPED_VARIANT]

@@ -117,11 +117,27 @@ def run(controller="projection", seed=1, operator="corners", stick=robot.STICK_P
     return out
 
 
-def one_lap(stick, controller, recovery, operator, seed) -> tuple:
-    lap = rectangle.run(make_controller(controller), seed=seed, plot=False, operator=operator,
-                        stick=stick, recovery=recovery)
+def passing_stalls(flags) -> list:
+    """Lengths (steps) of the runs of stalled steps that ended before the lap did: the robot
+    passing through the stalled state on its way round, as opposed to stopping there."""
+    runs, length = [], 0
+    for flag in flags:
+        if flag:
+            length += 1
+        elif length:
+            runs, length = runs + [length], 0
+    return runs
+
+
+def one_lap(stick, settings, controller, recovery, operator, seed) -> tuple:
+    recorder = Recorder(make_controller(controller))
+    wrapped = robot.StallRecovery(recorder, **settings) if recovery else recorder
+    lap = rectangle.run(wrapped, seed=seed, plot=False, operator=operator, stick=stick,
+                        recovery=False)                     # wrapped here, with these settings
+    passing = passing_stalls(stalled_steps(np.stack([obs for obs, _ in recorder.steps])))
     return (controller, recovery, operator, seed), (lap["completed"], lap["time_s"],
-                                                   lap["cross_track_rms_m"], lap["stall_kicks"])
+                                                   lap["cross_track_rms_m"],
+                                                   wrapped.fired if recovery else 0, passing)
 
 
 def ratios(laps, one, other) -> tuple:
@@ -137,15 +153,16 @@ def ratios(laps, one, other) -> tuple:
 
 
 def laps(controllers=("policy", "projection"), seeds=40, first_seed=0, stick=robot.STICK_PRECISE,
-         jobs=2) -> list:
-    """Markdown rows: each controller with stall recovery and without, both operators, seeds
-    first_seed to first_seed + seeds - 1: laps, missed seeds, kicks, mean lap time and cross-track
-    RMS, and both as ratios to the projection controller without recovery (the stricter
-    baseline) on the seeds where both complete; int8 also against the float policy."""
+         jobs=2, settings=None) -> list:
+    """Markdown rows: each controller with stall recovery (robot.StallRecovery(**settings)) and
+    without, both operators, seeds first_seed to first_seed + seeds - 1: laps, missed seeds,
+    kicks, the longest pass through the stalled state (s) and how many, mean lap time and
+    cross-track RMS, and both as ratios to the projection controller without recovery (the
+    stricter baseline) on the seeds where both complete; int8 also against the float policy."""
     work = [(c, on, op, s) for c in controllers for on in (False, True)
             for op in ("tape", "corners") for s in range(first_seed, first_seed + seeds)]
     with multiprocessing.get_context("spawn").Pool(jobs) as pool:
-        results = dict(pool.starmap(functools.partial(one_lap, stick), work))
+        results = dict(pool.starmap(functools.partial(one_lap, stick, settings or {}), work))
     table = {}
     for (c, on, op, s), lap in results.items():
         table.setdefault((c, on, op), {})[s] = lap
@@ -159,9 +176,13 @@ def laps(controllers=("policy", "projection"), seeds=40, first_seed=0, stick=rob
             versus.append(("policy, on", ("policy", True, op)))
         against = "; ".join(f"{name}: {ratios(table, (c, on, op), key)}" for name, key in versus
                             if key in table)
+        passing = [n for lap in mine.values() for n in lap[4]]
+        dt = robot.RockParams().control_period_s
         rows.append(f"| {c} | {'on' if on else 'off'} | {op} | {len(done)}/{len(mine)} | "
                     f"{[s for s, lap in mine.items() if not lap[0]]} | "
-                    f"{sum(lap[3] for lap in mine.values())} | {time} | {track} | {against} |")
+                    f"{sum(lap[3] for lap in mine.values())} | "
+                    f"{max(passing, default=0) * dt:.2f} s of {len(passing)} | {time} | {track} | "
+                    f"{against} |")
     return rows
 
 
@@ -233,6 +254,11 @@ if __name__ == "__main__":
                         help="score N seeds with and without recovery (default: one lap of "
                         "--seed with --operator)")
     parser.add_argument("--first-seed", type=int, default=0, help="with --laps: the first seed")
+    for name, text in (("hold_s", "how long stalled before a kick"), ("kick_s", "its length"),
+                       ("kick", "its action, -1 to 1")):
+        parser.add_argument(f"--{name.replace('_', '-')}", type=float, default=None,
+                            help=f"with --laps: StallRecovery.{name}, {text} (default "
+                            f"{getattr(robot.StallRecovery(None), name)})")
     parser.add_argument("--jobs", type=int, default=2, help="processes (one per core)")
     args = parser.parse_args()
     names = args.controller.split(",") if args.laps else [args.controller]
@@ -248,10 +274,17 @@ if __name__ == "__main__":
         print(figure(args.controller, args.seed, args.operator, args.stick,
                      examples.DOCS if args.docs else args.out_dir)["plot"])
     elif args.laps:
-        print(f"seeds {args.first_seed}-{args.first_seed + args.laps - 1}, stick {args.stick}\n"
-              "| controller | recovery | operator | laps | missed seeds | kicks | lap time (s) | "
+        settings = {k: getattr(args, k) for k in ("hold_s", "kick_s", "kick")
+                    if getattr(args, k) is not None}
+        try:
+            robot.StallRecovery(None, **settings)                # checked before any lap
+        except ValueError as error:
+            parser.error(str(error))
+        print(f"seeds {args.first_seed}-{args.first_seed + args.laps - 1}, stick {args.stick}, "
+              f"recovery {settings or 'as shipped'}\n| controller | recovery | operator | laps | "
+              "missed seeds | kicks | longest pass through the stall | lap time (s) | "
               "cross-track RMS (m) | lap time, cross-track ratios (seeds both complete) |\n"
-              "|---|---|---|---|---|---|---|---|---|")
-        print("\n".join(laps(names, args.laps, args.first_seed, args.stick, args.jobs)))
+              "|---|---|---|---|---|---|---|---|---|---|")
+        print("\n".join(laps(names, args.laps, args.first_seed, args.stick, args.jobs, settings)))
     else:
         print(run(args.controller, args.seed, args.operator, args.stick, args.recovery))

@@ -162,7 +162,7 @@ def test_a_model_over_its_error_bounds_is_not_written(tmp_path, monkeypatch):
     state = {"model": model.state_dict(), **agent.network_record(model)}
     torch.save(state, tmp_path / "steep.pt")
     rng = np.random.default_rng(0)
-    monkeypatch.setattr(deploy, "rollout_observations", lambda policy, episodes, seed:
+    monkeypatch.setattr(deploy, "rollout_observations", lambda *args, **kw:
                         rng.uniform(-1, 1, (300, robot.OBS_SIZE)).astype(np.float32))
     out = tmp_path / "out"
     with pytest.raises(ValueError, match="misses its error bounds.*nothing written"):
@@ -175,7 +175,7 @@ def test_main_ships_the_named_variant_whatever_the_order(tmp_path, monkeypatch):
     shipped_bytes = open(deploy.SHIPPED_MODEL, "rb").read()
     good = {"mean_abs_error": 0.001, "max_abs_error": 0.01, "samples": 300}
     variants = {deploy.SHIPPED_VARIANT: (shipped_bytes, good), "other": (b"not a model", good)}
-    monkeypatch.setattr(deploy, "rollout_observations", lambda policy, episodes, seed:
+    monkeypatch.setattr(deploy, "rollout_observations", lambda *args, **kw:
                         np.zeros((300, robot.OBS_SIZE), np.float32))
     monkeypatch.setattr(deploy, "compare_variants", lambda *args: variants)
     monkeypatch.setattr(deploy, "input_step_error", lambda *args: 0.0)

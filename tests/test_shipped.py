@@ -38,8 +38,8 @@ def with_later_defaults(saved: dict, defaults) -> dict:
 
 
 REMOVED_SETTINGS = {"imitation_end": 1.0, "critic_warmup_iterations": 0}
-"""Recipe settings deleted since the shipped policy was trained, at the values that made them no-ops
-(a constant imitation weight, no critic-only iterations): the shipped run trained without them."""
+"""Recipe settings deleted since, at the values that made them no-ops (a constant imitation weight,
+no critic-only iterations): a policy trained before the deletion records them at these."""
 
 
 def test_the_readme_command_is_the_shipped_policys_settings():
@@ -50,7 +50,7 @@ def test_the_readme_command_is_the_shipped_policys_settings():
         **with_later_defaults(state["config"], train.TrainConfig()), **where}
     saved = dict(state["extension"])
     for name, value in REMOVED_SETTINGS.items():
-        assert saved.pop(name) == value, name
+        assert saved.pop(name, value) == value, name      # absent: trained after the deletion
     assert dataclasses.asdict(recipe_config) == with_later_defaults(saved, recipe.RecipeConfig())
     assert state["steps"] >= config.total_steps
 

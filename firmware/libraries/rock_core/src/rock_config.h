@@ -28,15 +28,15 @@
 #define ROCK_OUTPUT_SCALE 0.007843137718737125f
 #define ROCK_OUTPUT_ZERO_POINT -1
 
-// Ops (FULLY_CONNECTED) and the arena: host measurement 9664 B x 1.25.
+// Ops (FULLY_CONNECTED) and the arena: host measurement 2496 B x 1.25.
 #define ROCK_MODEL_OP_COUNT 1
 #define ROCK_REGISTER_OPS(resolver) (resolver).AddFullyConnected();
-#define ROCK_ARENA_BYTES 12080
+#define ROCK_ARENA_BYTES 3120
 
 // Boot self-test: firmware.selftest_inputs through the host's TFLM (+-1 allowed).
 #define ROCK_SELFTEST_COUNT 4
 #define ROCK_SELFTEST_INPUTS {{-1, 81, 125, 109, 42, -46, -112, -126, -81, 1, 83, 125, 108, 40, -48, -113, -126, -80, 3, 84, 125, 107, 38, -50, -114, -125, -78, 5, 86, 126, 106, 36, -52, -115, -125, -76, 8, 88, 126, 104, 34, -54, -116, -124, -75}, {106, 85, -79, -114, 39, 125, 2, -126, -47, 109, 82, -82, -112, 43, 124, -2, -127, -43, 111, 79, -86, -109, 47, 124, -6, -127, -39, 113, 75, -89, -107, 51, 123, -11, -128, -34, 115, 72, -92, -105, 55, 122, -15, -128, -30}, {115, -105, -12, 114, -107, -9, 113, -108, -7, 112, -109, -5, 111, -110, -3, 110, -111, -1, 109, -112, 1, 108, -113, 3, 107, -114, 6, 106, -115, 8, 104, -116, 10, 103, -117, 12, 102, -118, 14, 101, -119, 16, 99, -120, 18}, {17, -60, 93, -118, 126, -124, 103, -74, 33, 8, -53, 87, -115, 125, -126, 107, -81, 41, 0, -45, 80, -110, 124, -127, 112, -87, 49, -9, -36, 73, -106, 122, -128, 115, -93, 57, -17, -28, 66, -101, 120, -128, 119, -99, 64}}
-#define ROCK_SELFTEST_OUTPUTS {6, -6, -9, -27}
+#define ROCK_SELFTEST_OUTPUTS {-3, 4, -48, -29}
 
 // Action and motor model (robot.RockParams), the projection controller.
 #define ROCK_ACTION_SCALE_RAD_S 21.0f
