@@ -243,7 +243,7 @@ def figure(controller="projection", seed=1, operator="corners", stick=robot.STIC
 if __name__ == "__main__":
     parser = examples.cli(__doc__)
     parser.set_defaults(seed=1)
-    parser.add_argument("controller", nargs="?", default="projection",
+    parser.add_argument("controller", nargs="?", default=None,
                         help="projection (default), policy, int8 or a checkpoint (*.pt); with "
                         "--laps, comma-separated (default policy,projection)")
     parser.add_argument("--operator", default="corners", choices=["tape", "corners"])
@@ -261,9 +261,7 @@ if __name__ == "__main__":
                             f"{getattr(robot.StallRecovery(None), name)})")
     parser.add_argument("--jobs", type=int, default=2, help="processes (one per core)")
     args = parser.parse_args()
-    names = args.controller.split(",") if args.laps else [args.controller]
-    if args.laps and "," not in args.controller and args.controller == "projection":
-        names = ["policy", "projection"]
+    names = (args.controller or ("policy,projection" if args.laps else "projection")).split(",")
     for name in names:
         if name not in ("projection", "policy", "int8") and not name.endswith(".pt"):
             parser.error(f"controller {name!r}: projection, policy, int8 or a *.pt file")
@@ -271,7 +269,7 @@ if __name__ == "__main__":
         parser.error(f"--laps {args.laps} must be >= 0 and --jobs {args.jobs} >= 1")
     if args.docs or args.out_dir:
         examples.script_backend()
-        print(figure(args.controller, args.seed, args.operator, args.stick,
+        print(figure(names[0], args.seed, args.operator, args.stick,
                      examples.DOCS if args.docs else args.out_dir)["plot"])
     elif args.laps:
         settings = {k: getattr(args, k) for k in ("hold_s", "kick_s", "kick")
@@ -287,4 +285,4 @@ if __name__ == "__main__":
               "|---|---|---|---|---|---|---|---|---|---|")
         print("\n".join(laps(names, args.laps, args.first_seed, args.stick, args.jobs, settings)))
     else:
-        print(run(args.controller, args.seed, args.operator, args.stick, args.recovery))
+        print(run(names[0], args.seed, args.operator, args.stick, args.recovery))
