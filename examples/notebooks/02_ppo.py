@@ -15,7 +15,7 @@
 #
 # `train.py` is proximal policy optimisation (PPO) in plain PyTorch. This notebook computes its
 # two pure functions by hand (`compute_gae`, `ppo_loss`), runs a training run of a few seconds to
-# show the loop and its log, then loads the shipped policy (trained for 25 minutes) and looks at its
+# show the loop and its log, then loads the shipped policy (trained for 27 minutes) and looks at its
 # learning curve and at what its value function predicts. About a minute in all.
 #
 # Make it with `jupytext --to ipynb examples/notebooks/02_ppo.py`; files go under `runs/`.
@@ -112,7 +112,7 @@ print({key: log[key] for key in ("steps", "velocity_along_m_s", "policy_loss", "
 #
 # The shipped policy is 2.6 M steps of the stick's recipe (`recipe.py --gaits --keep-fast-gait`:
 # plain PPO for the first 1.04 M steps, then an imitation term whose teacher is the projection
-# controller at the precise stick and the network's own earlier copy at full stick), 25 minutes on
+# controller at the precise stick and the network's own earlier copy at full stick), 27 minutes on
 # two cores. Its log is in the repository; the spike of the KL at 1.04 M steps is the imitation's
 # first update. The dashed line is the projection controller's velocity along the command on
 # rough ground (0.16-0.18 m/s in `docs/RESULTS.md`, 0.171 on its 400 held-out episodes); the

@@ -137,9 +137,9 @@ plt.show()
 #
 # Cross-track error round the rectangle on seeds 0 and 1 (the robot's start roll and pendulum
 # angle differ), each lap given 60 s, the stick at the precise gait (`rectangle.run`'s default on
-# flat ground). Over seeds 0-19 `docs/RESULTS.md` has the controller at 0.218 m (18 of 20 laps)
-# and the shipped policy at 0.220 m (20 of 20): at the precise stick as precise as the controller,
-# at full stick 1.31 m from the tape. Two laps are two
+# flat ground). Over seeds 0-39 with stall recovery, `docs/RESULTS.md` ("Stall recovery") has the
+# controller at 0.206 m with the tape operator and the shipped policy at 0.214 m, both 40 of 40
+# laps: at the precise stick near the controller's course. Two laps are two
 # samples, and a single lap's time and error can differ from machine to machine, as the chaotic
 # closed loop amplifies the last bits of the arithmetic.
 
