@@ -9,7 +9,9 @@ resume, so no run here reaches it), mean velocity along the command +- its stand
 episodes, and each policy minus the projection controller paired episode
 by episode on the same seeds. The rectangle: seeds 0-4 on flat ground (--rectangle-seeds N: 0 to
 N-1; the robot's random start roll and pendulum angle change each run), the mean time of the
-completed runs and the mean cross-track RMS. --jobs 2 evaluates two controllers at a time.
+completed runs and the mean cross-track RMS. --jobs 2 evaluates two controllers at a time. Every
+controller runs inside stall recovery (robot.StallRecovery; --no-recovery: without), and the
+rectangle is driven both with and without it.
 """
 import functools
 import math
