@@ -20,7 +20,9 @@ and in which pose); --recovery runs it with. With --laps, laps() scores seeds fi
 first_seed + N - 1 with both operators at the stick (the precise one by default, where the stall
 is), without robot.StallRecovery and with it, and counts its kicks.
 """
+import contextlib
 import functools
+import io
 import multiprocessing
 
 if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
@@ -98,8 +100,9 @@ def run(controller="projection", seed=1, operator="corners", stick=robot.STICK_P
     stalled state (stalled) for at least STALLED_S, the stall: from when, where (and how far from
     the nearest corner), and the last step's state (stall_state) with the action it was given."""
     recorder = Recorder(make_controller(controller))
-    lap = rectangle.run(recorder, seed=seed, plot=False, operator=operator, stick=stick,
-                        recovery=recovery)
+    with contextlib.redirect_stdout(io.StringIO()):               # rectangle.run's own line
+        lap = rectangle.run(recorder, seed=seed, plot=False, operator=operator, stick=stick,
+                            recovery=recovery)
     flags = stalled_steps(np.stack([obs for obs, _ in recorder.steps]))                # (T,)
     start = len(flags)
     while start > 0 and flags[start - 1]:
@@ -132,8 +135,9 @@ def passing_stalls(flags) -> list:
 def one_lap(stick, settings, controller, recovery, operator, seed) -> tuple:
     recorder = Recorder(make_controller(controller))
     wrapped = robot.StallRecovery(recorder, **settings) if recovery else recorder
-    lap = rectangle.run(wrapped, seed=seed, plot=False, operator=operator, stick=stick,
-                        recovery=False)                     # wrapped here, with these settings
+    with contextlib.redirect_stdout(io.StringIO()):               # a row of the table instead
+        lap = rectangle.run(wrapped, seed=seed, plot=False, operator=operator, stick=stick,
+                            recovery=False)                 # wrapped here, with these settings
     passing = passing_stalls(stalled_steps(np.stack([obs for obs, _ in recorder.steps])))
     return (controller, recovery, operator, seed), (lap["completed"], lap["time_s"],
                                                    lap["cross_track_rms_m"],
