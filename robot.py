@@ -360,9 +360,10 @@ class StallRecovery:
     stick deflected: near the w_z = 0 singularity the controller asks for almost nothing and nothing
     moves again. Stalled for hold_s, it kicks (the action kick for kick_s) and hands back; after
     retries kicks with no clear_s rolling free between them it gives up (gave_up: a robot against a
-    wall) until the stick is centred or reset(). fired counts the kicks. The observation keeps the
-    last command, so the driver passes the operator's stick (robot.stick; None: deflected); a
-    centred one never fires, and a driver holding action 0 (coasting, stop, jump) passes one."""
+    wall) until the stick is centred or reset() (rolling free resets the count, not a give-up).
+    fired counts the kicks. The observation keeps the last command, so the driver passes the
+    operator's stick (robot.stick; None: deflected); a centred one never fires, and a driver
+    holding action 0 (coasting, stop, jump) passes one."""
 
     def __init__(self, controller, rest_rad_s=0.5, error_rad=0.25, hold_s=1.2, kick=1.0,
                  kick_s=0.24, retries=5, clear_s=2.0, dt_s=0.012):
@@ -370,10 +371,12 @@ class StallRecovery:
             error_rad, kick
         self.hold_s, self.kick_s, self.clear_s, self.dt_s = hold_s, kick_s, clear_s, dt_s
         self.retries = retries
-        if not isinstance(retries, int) or isinstance(retries, bool):
+        if not isinstance(retries, (int, np.integer)) or isinstance(retries, bool):
             raise ValueError(f"StallRecovery.retries = {retries!r} must be an integer in [1, 100]")
-        shell.check_ranges(self, {"rest_rad_s": (0.0, 24.0), "error_rad": (0.0, math.pi),
-                                  "kick": (-1.0, 1.0), "retries": (1, 100), "dt_s": (1e-3, 1.0)})
+        shell.check_ranges(self, {"rest_rad_s": (1e-3, 24.0), "error_rad": (1e-3, math.pi),
+                                  "kick": (-1.0, 1.0), "retries": (1, 100), "dt_s": (1e-4, 1.0)})
+        if abs(kick) < 0.1:
+            raise ValueError(f"StallRecovery.kick = {kick!r} must be 0.1 to 1 in size (or -)")
         shell.check_ranges(self, {"hold_s": (dt_s, 60.0), "kick_s": (dt_s, 10.0),
                                   "clear_s": (dt_s, 60.0)})
         self.steps = {k: round(getattr(self, k) / dt_s) for k in ("hold_s", "kick_s", "clear_s")}
@@ -390,7 +393,7 @@ class StallRecovery:
         if obs.shape != (OBS_SIZE,) or not np.all(np.isfinite(obs)):
             raise ValueError(f"observation {obs!r} must be {OBS_SIZE} finite values")
         action = self.controller(obs)   # every step: its state and its timing stay a driving step's
-        if stick is not None and math.hypot(*stick) < STICK_DEAD_ZONE:        # re-armed
+        if stick is not None and stick_command(stick) is None:    # centred (checked): re-armed
             self.still = self.kicking = self.attempts = 0
             self.gave_up = False
             return action

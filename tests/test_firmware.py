@@ -299,7 +299,7 @@ def test_jump_state_machine_follows_the_maneuver(harness):
 
 def stall_stream(seconds=8.0):
     """Observations of a lap (the projection controller, its actions beside them) with stalls
-    written in: 150 then 900 steps at rest on the projection angle, a centred stick between."""
+    written in (steps at rest on the projection angle), centred sticks and a wall."""
     from examples import rectangle
     steps = []
     controller = robot.ProjectionController()
@@ -316,12 +316,21 @@ def stall_stream(seconds=8.0):
     angle = math.atan2(stalled[col["sin_motor_angle"]], stalled[col["cos_motor_angle"]]) + 0.02
     stalled[[col["sin_projection_angle"], col["cos_projection_angle"]]] = (math.sin(angle),
                                                                            math.cos(angle))
-    obs = np.concatenate([obs[: n // 2], np.repeat(stalled[None], 150, 0), obs[n // 2:],
-                          np.repeat(stalled[None], 900, 0)])
-    actions = np.concatenate([actions[: n // 2], np.full(150, 0.01, np.float32),
-                              actions[n // 2:], np.full(900, -0.01, np.float32)])
-    driving = np.ones(len(obs), dtype=bool)
-    driving[n // 2 + 150 + 10: n // 2 + 150 + 20] = False               # the stick centred
+    rolling = stalled.copy()
+    rolling[col["gyro_w_rad_s"]] = 2.0 * robot.OBS_SCALES[col["gyro_w_rad_s"]]
+    # (observations, the controller's actions, driving): the lap, a stall, the lap (the stick
+    # centred a moment), a wall (900 steps: it gives up), the stick centred (re-armed), a stall,
+    # 50 steps rolling (less than clear_s), a stall
+    half = n // 2
+
+    def held(frame, steps, action=0.01, on=True):
+        return np.repeat(frame[None], steps, 0), np.full(steps, action, np.float32), on
+    parts = [(obs[:half], actions[:half], True), held(stalled, 150), (obs[half:], actions[half:],
+             True), held(stalled, 900, -0.01), held(stalled, 10, on=False), held(stalled, 150),
+             held(rolling, 50), held(stalled, 150)]
+    obs, actions = (np.concatenate([part[k] for part in parts]) for k in (0, 1))
+    driving = np.concatenate([np.full(len(part[0]), part[2]) for part in parts])
+    driving[half + 150 + 10: half + 150 + 20] = False                  # the stick centred
     return obs, actions, driving
 
 
@@ -338,4 +347,7 @@ def test_stall_recovery_fires_on_the_same_steps_in_c_and_python(harness):
     rows = np.array([row.split() for row in harness(lines)], dtype=float)
     assert np.max(np.abs(rows[:, 0] - python)) < 1e-6
     assert [(int(k), bool(g)) for _, k, g in rows] == fired               # the same firing steps
-    assert recovery.fired >= 1 + robot.StallRecovery(None).retries and recovery.gave_up
+    retries = robot.StallRecovery(None).retries
+    kicks, gave_up = np.array(fired).T
+    assert gave_up.any() and not gave_up[-1]                   # gave up at the wall, re-armed
+    assert kicks[-1] >= 1 + retries + 2                        # and kicked twice after it

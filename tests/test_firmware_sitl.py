@@ -354,8 +354,9 @@ def test_a_stalled_robot_kicks_and_laps_in_the_loop():
     # short of a lap on this machine's kernels (its lap is chaotic: on other kernels it may not).
     from examples import firmware_loop
     without = firmware_loop.run("projection", seed=0, time_limit_s=60.0, recovery=False)
-    with_recovery = firmware_loop.run("projection", seed=0, time_limit_s=60.0)
     assert without["stall_kicks"] == 0
+    if without["completed"]:
+        pytest.skip("seed 0 laps without recovery on these kernels: no stall to recover from")
+    with_recovery = firmware_loop.run("projection", seed=0, time_limit_s=60.0)
     assert with_recovery["completed"], with_recovery["serial"][-500:]
-    if not without["completed"]:                         # it stalled: recovery is what lapped
-        assert with_recovery["stall_kicks"] >= 1
+    assert with_recovery["stall_kicks"] >= 1                 # recovery is what lapped

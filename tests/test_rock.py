@@ -567,9 +567,25 @@ def test_stall_recovery_holds_kicks_hands_back_and_gives_up():
     assert recovery.gave_up and recovery.fired == recovery.retries
     recovery(stalled_obs(), stick=(0.0, 0.0))                      # centring the stick re-arms it
     assert not recovery.gave_up
+    again = [float(recovery(stalled_obs())[0]) for _ in range(hold)]
+    assert again[-1] == recovery.kick and recovery.fired == recovery.retries + 1
     rolling = [recovery(stalled_obs(rolling_rad_s=2.0))[0] for _ in range(3 * hold)]
     turning = [recovery(stalled_obs(error_rad=1.0))[0] for _ in range(3 * hold)]
-    assert set(np.round(rolling + turning, 6)) == {np.float32(0.01).round(6)}
+    assert set(np.round(rolling[kick:] + turning, 6)) == {np.float32(0.01).round(6)}
+
+
+def test_stall_recovery_counts_kicks_until_it_rolls_free_for_clear_s():
+    recovery = robot.StallRecovery(lambda obs: np.array([0.0], dtype=np.float32))
+    hold, kick, clear = (recovery.steps[k] for k in ("hold_s", "kick_s", "clear_s"))
+    for gap, expected in ((clear - 1, 2), (clear, 1)):    # free steps between two stalls
+        recovery.reset()
+        for _ in range(hold + kick - 1):
+            recovery(stalled_obs())
+        for _ in range(gap):
+            recovery(stalled_obs(rolling_rad_s=2.0))
+        for _ in range(hold):
+            recovery(stalled_obs())
+        assert (recovery.fired, recovery.attempts) == (2, expected), gap
 
 
 def test_stall_recovery_never_fires_on_a_centred_stick_and_checks_its_inputs():
@@ -581,5 +597,14 @@ def test_stall_recovery_never_fires_on_a_centred_stick_and_checks_its_inputs():
     bad[7] = np.nan
     with pytest.raises(ValueError, match="finite"):
         recovery(bad)
-    with pytest.raises(ValueError, match=r"StallRecovery\.hold_s"):
-        robot.StallRecovery(recovery, hold_s=0.0)
+    with pytest.raises(ValueError, match="finite 2-vector"):
+        recovery(stalled_obs(), stick=(np.nan, 0.0))
+    assert robot.StallRecovery(recovery, retries=np.int64(3)).retries == 3
+
+
+@pytest.mark.parametrize("name, value", [("hold_s", 0.0), ("rest_rad_s", 0.0), ("error_rad", 0.0),
+                                         ("kick", 0.0), ("kick", 1.5), ("retries", 2.5),
+                                         ("kick_s", float("nan")), ("dt_s", 0.0)])
+def test_stall_recovery_names_a_bad_setting(name, value):
+    with pytest.raises(ValueError, match=rf"StallRecovery\.{name} = {value!r}"):
+        robot.StallRecovery(None, **{name: value})

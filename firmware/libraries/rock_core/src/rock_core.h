@@ -122,10 +122,14 @@ static inline float rock_projection_action(RockProjection* c, const float frame[
 // (|e| < ROCK_RECOVERY_ERROR_RAD) while driving with the stick deflected is stalled; stalled for
 // ROCK_RECOVERY_HOLD_STEPS it kicks (ROCK_RECOVERY_KICK for ROCK_RECOVERY_KICK_STEPS), then hands
 // back; after ROCK_RECOVERY_RETRIES kicks with no ROCK_RECOVERY_CLEAR_STEPS rolling free between
-// them it gives up until the stick is centred. ROCK_RECOVERY 0 switches it off.
+// them it gives up until it is re-armed by a step that is not driving (a centred stick, stop,
+// jump). ROCK_RECOVERY 0 switches it off. Python raises on a non-finite observation; here such a
+// frame counts as not stalled.
 #ifndef ROCK_RECOVERY
 #define ROCK_RECOVERY 1
 #endif
+static_assert(ROCK_RECOVERY_HOLD_STEPS >= 1 && ROCK_RECOVERY_KICK_STEPS >= 1,
+              "the recovery's hold and kick last at least one step");
 struct RockRecovery {
   uint32_t still, free, kicking, attempts;  // steps stalled, steps free, kick steps left, kicks
   uint32_t fired;                           // kicks since boot
