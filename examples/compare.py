@@ -121,16 +121,16 @@ def rectangle_summary(controller, seeds, terrain="flat", operator="tape",
 
 
 def evaluate(name, make_controller, episodes, seeds, first_seed=HELD_OUT_SEED,
-             stick=robot.STICK_FULL, recovery=True) -> tuple:
+             stick=robot.STICK_FULL, recovery=True, both_ways=True) -> tuple:
     """One controller's tracking score (with stall recovery unless recovery is False) and its
-    rectangle laps with both operators, with recovery and without, at the stick's deflection
-    stick; make_controller() builds it (in a worker process)."""
+    rectangle laps with both operators, with recovery and without (both_ways; else as recovery
+    says), at the stick's deflection stick; make_controller() builds it (in a worker process)."""
     controller = make_controller()
     score = evaluate_tracking(controller, episodes=episodes, seed=first_seed, terrain="rough",
                               randomize=True, stick=stick, recovery=recovery)
     laps = {op + ("" if on else NO_RECOVERY): rectangle_summary(controller, seeds, operator=op,
                                                                 stick=stick, recovery=on)
-            for on in (True, False) for op in ("tape", "corners")}
+            for on in ((True, False) if both_ways else (recovery,)) for op in ("tape", "corners")}
     return name, {**score, "rectangle": laps}
 
 
@@ -168,16 +168,16 @@ def shipped_controllers(checkpoint=None) -> dict:
 
 
 def run(controllers=None, episodes=20, seeds=range(5), jobs=1,
-        first_seed=HELD_OUT_SEED, stick=robot.STICK_FULL, recovery=True) -> dict:
+        first_seed=HELD_OUT_SEED, stick=robot.STICK_FULL, recovery=True, both_ways=True) -> dict:
     """controllers: name -> a function that builds the controller (picklable, for jobs > 1
     processes).
     Tracking episodes use seeds first_seed .. first_seed + episodes - 1; the rectangle, seeds;
     both at the stick's deflection stick; the tracking with stall recovery unless recovery is
-    False, the rectangle both ways."""
+    False, the rectangle both ways (both_ways; else as recovery says)."""
     examples.check_stick(stick)
     controllers = controllers or shipped_controllers()
     seeds = list(seeds)
-    tasks = [(name, make, episodes, seeds, first_seed, stick, recovery)
+    tasks = [(name, make, episodes, seeds, first_seed, stick, recovery, both_ways)
              for name, make in controllers.items()]
     if jobs > 1:
         with multiprocessing.get_context("spawn").Pool(jobs) as pool:

@@ -71,7 +71,7 @@ def run(train_args=(), seeds=range(5), use_recipe=False, episodes=400,
         for stick in sticks:
             results = compare.run(controllers, episodes=episodes, seeds=rectangle_seeds,
                                   jobs=jobs, first_seed=first_seed, stick=stick,
-                                  recovery=recovery)
+                                  recovery=recovery, both_ways=False)   # the table's laps
             paired = compare.paired_difference(results, "policy")
             rows.append({"seed": seed, "stick": stick, "steps": state["steps"],
                          "recovery": recovery,

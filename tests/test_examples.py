@@ -238,8 +238,7 @@ def test_seed_study_trains_scores_and_tabulates(tmp_path):
     study = seed_study.run(flags, seeds=[0], episodes=1, rectangle_seeds=[0], jobs=1,
                            out_dir=str(tmp_path), sticks=(0.5, 1.0))
     row = study["rows"][0]
-    assert row["steps"] == 64 and set(row["policy_laps"]) == {
-        "tape", "corners", "tape, no recovery", "corners, no recovery"}
+    assert row["steps"] == 64 and set(row["policy_laps"]) == {"tape", "corners"}
     assert [r["stick"] for r in study["rows"]] == [0.5, 1.0]           # one row per stick
     assert study["table"].count("\n| 0 | 0.5 | 64 |") == 1
     assert study["table"].count("\n| 0 | 1.0 | 64 |") == 1
