@@ -388,6 +388,12 @@ class StallRecovery:
         if hasattr(self.controller, "reset"):
             self.controller.reset()
 
+    def stalled(self, obs) -> np.ndarray:
+        """(B,) True where observations (B, 45) or (45,) are at rest on the projection angle."""
+        obs, col = np.atleast_2d(obs), OBS_INDEX["gyro_w_rad_s"]
+        rolling = np.abs(obs[:, col] / OBS_SCALES[col])                                   # (B,)
+        return (rolling < self.rest_rad_s) & (np.abs(projection_error(obs)) < self.error_rad)
+
     def __call__(self, obs, stick=None) -> np.ndarray:
         obs = np.asarray(obs, dtype=float).reshape(-1)
         if obs.shape != (OBS_SIZE,) or not np.all(np.isfinite(obs)):
@@ -400,8 +406,7 @@ class StallRecovery:
         if self.kicking:
             self.kicking -= 1
             return np.array([self.kick], dtype=np.float32)
-        rolling = abs(obs[OBS_INDEX["gyro_w_rad_s"]] / OBS_SCALES[OBS_INDEX["gyro_w_rad_s"]])
-        stalled = rolling < self.rest_rad_s and abs(projection_error(obs)[0]) < self.error_rad
+        stalled = bool(self.stalled(obs)[0])
         self.still, self.free = (self.still + 1, 0) if stalled else (0, self.free + 1)
         if self.free >= self.steps["clear_s"]:
             self.attempts = 0

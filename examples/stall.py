@@ -48,11 +48,7 @@ def make_controller(controller):
 def stalled_steps(obs, recovery=None) -> np.ndarray:
     """(B,) True where a batch (B, 45) is stalled by recovery's thresholds (default: the shipped
     robot.StallRecovery's): rolling slower than rest_rad_s, the angle error below error_rad."""
-    recovery = recovery or robot.StallRecovery(None)
-    obs, col = np.atleast_2d(np.asarray(obs, dtype=float)), robot.OBS_INDEX["gyro_w_rad_s"]
-    rolling = np.abs(obs[:, col] / robot.OBS_SCALES[col])                                 # (B,)
-    return (rolling < recovery.rest_rad_s) & (np.abs(robot.projection_error(obs))
-                                              < recovery.error_rad)
+    return (recovery or robot.StallRecovery(None)).stalled(np.asarray(obs, dtype=float))
 
 
 def stalled(obs) -> bool:
