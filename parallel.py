@@ -2,7 +2,9 @@
 
     python -c "import parallel; print(parallel.VecRock([({}, 0), ({}, 1)], 2).observations())"
 
-Each worker process steps its share of the robots in turn, one pipe message a step.
+The robots are split into num_workers shares, one per core. The calling process steps the first
+share itself while worker processes step the others, each its robots in turn, one pipe message a
+step: num_workers processes in all, none waiting for a core while another holds it.
 """
 import multiprocessing as mp
 import signal
@@ -26,41 +28,57 @@ class Step(NamedTuple):
     finished_returns: list            # returns of the episodes that ended in this step
 
 
-def _worker(conn, env_specs):
-    """One process steps its robots in turn (one per robot is slower: examples/benchmark.py)."""
+class Share:
+    """Robots stepped in turn in one process: robot i is RockEnv(**specs[i][0]), seeded
+    specs[i][1]."""
+
+    def __init__(self, specs):
+        self.envs = [rock.RockEnv(**task) for task, _ in specs]
+        self.obs = [env.reset(seed=seed)[0] for env, (_, seed) in zip(self.envs, specs)]
+        self.total = [0.0] * len(self.envs)
+
+    def step(self, actions) -> tuple:
+        """Each robot one step (a finished one reset): (Step's arrays, the finished returns)."""
+        rows, finished = [], []
+        for i, (env, action) in enumerate(zip(self.envs, actions)):
+            o, reward, terminated, truncated, info = env.step(action)
+            self.total[i] += reward
+            final = o
+            if terminated or truncated:
+                finished.append(self.total[i])
+                o, self.total[i] = env.reset()[0], 0.0
+            along = float(info["velocity"][:2] @ info["command"])
+            self.obs[i] = o
+            rows.append((o, reward, terminated, truncated and not terminated, final, along,
+                         info["coasting"]))
+        return [np.stack(column) for column in zip(*rows)], finished
+
+    def close(self):
+        for env in self.envs:
+            env.close()
+
+
+def _worker(conn, specs):
+    """A worker process: its Share, stepped on each message."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C is the trainer's to handle
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])  # blocked until it was ignored
-    envs = [rock.RockEnv(**task) for task, _ in env_specs]
-    obs = [env.reset(seed=seed)[0] for env, (_, seed) in zip(envs, env_specs)]
-    total = [0.0] * len(envs)
+    share = Share(specs)
     while True:
         command, actions = conn.recv()
         if command == "observe":
-            conn.send(np.stack(obs))
-            continue
-        if command == "close":
-            for env in envs:
-                env.close()
+            conn.send(np.stack(share.obs))
+        elif command == "close":
+            share.close()
             conn.close()
             return
-        rows, finished = [], []
-        for i, (env, action) in enumerate(zip(envs, actions)):
-            o, reward, terminated, truncated, info = env.step(action)
-            total[i] += reward
-            final = o
-            if terminated or truncated:
-                finished.append(total[i])
-                o, total[i] = env.reset()[0], 0.0
-            along = float(info["velocity"][:2] @ info["command"])
-            obs[i] = o
-            rows.append((o, reward, terminated, truncated and not terminated, final, along,
-                         info["coasting"]))
-        conn.send(([np.stack(column) for column in zip(*rows)], finished))
+        else:
+            conn.send(share.step(actions))
 
 
 class VecRock:
-    """Robots in num_workers processes: robot i is RockEnv(**specs[i][0]), seeded specs[i][1]."""
+    """Robots in num_workers processes (this one and num_workers - 1 workers): robot i is
+    RockEnv(**specs[i][0]), seeded specs[i][1]."""
 
     def __init__(self, specs, num_workers: int):
         if not 1 <= num_workers <= len(specs):
@@ -68,13 +86,13 @@ class VecRock:
                              "at least per process)")
         context = mp.get_context("spawn")
         self.shares = np.array_split(np.arange(len(specs)), num_workers)
-        self.pipes, self.processes = [], []
+        self.pipes, self.processes, self.local = [], [], None
         main = sys.modules["__main__"]
         hidden = {k: main.__dict__.pop(k) for k in ("__file__", "__spec__") if k in main.__dict__}
         main.__spec__ = None
         blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGINT])  # _worker unblocks it
         try:        # the workers need nothing of __main__: a script of notebook cells with no
-            for share in self.shares:       # `if __name__ == "__main__"` is not run again in each
+            for share in self.shares[1:]:   # `if __name__ == "__main__"` is not run again in each
                 parent, child = context.Pipe()
                 process = context.Process(target=_worker, args=(child, [specs[i] for i in share]),
                                           daemon=True)
@@ -85,17 +103,23 @@ class VecRock:
             signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
             del main.__spec__
             main.__dict__.update(hidden)
+        try:
+            self.local = Share([specs[i] for i in self.shares[0]])  # while the workers build
+        except Exception:
+            self.close()
+            raise
 
     def observations(self):
         """The robots' current observations (num_envs, OBS_SIZE)."""
         for pipe in self.pipes:
             pipe.send(("observe", None))
-        return np.concatenate([pipe.recv() for pipe in self.pipes])
+        return np.concatenate([np.stack(self.local.obs)] + [pipe.recv() for pipe in self.pipes])
 
     def step(self, actions) -> Step:
-        for pipe, share in zip(self.pipes, self.shares):
+        for pipe, share in zip(self.pipes, self.shares[1:]):
             pipe.send(("step", actions[share]))
-        parts, finished = [], []
+        parts, finished = self.local.step(actions[self.shares[0]])   # the workers step theirs
+        parts, finished = [parts], list(finished)
         for pipe in self.pipes:
             columns, done = pipe.recv()
             parts.append(columns)
@@ -103,6 +127,8 @@ class VecRock:
         return Step(*[np.concatenate(column) for column in zip(*parts)], finished)
 
     def close(self):
+        if self.local is not None:
+            self.local.close()
         for pipe, process in zip(self.pipes, self.processes):
             try:
                 pipe.send(("close", None))

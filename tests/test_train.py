@@ -284,3 +284,22 @@ def test_resuming_a_finished_run_says_so(tmp_path):
     result = train.train(tiny(tmp_path, total_steps=64))
     with pytest.raises(ValueError, match="already trained 64 steps"):
         train.train(train.resume_config(result["checkpoint"]))
+
+
+def test_the_robots_step_the_same_in_one_process_or_split_over_several():
+    """VecRock's split (this process steps the first share, workers the rest) changes no bit."""
+    import parallel
+    specs = [({"terrain": terrain, "randomize": True}, 10 + i)
+             for i, terrain in enumerate(("rough", "flat", "flat"))]
+    actions = np.random.default_rng(0).uniform(-1, 1, (20, 3, 1)).astype(np.float32)
+    runs = []
+    for workers in (1, 3):
+        envs = parallel.VecRock(specs, workers)
+        try:
+            assert len(envs.processes) == workers - 1           # this process steps one share
+            first, steps = envs.observations(), [envs.step(a) for a in actions]
+        finally:
+            envs.close()
+        runs.append((first, np.stack([s.obs for s in steps]), np.stack([s.reward for s in steps])))
+    for one, split in zip(*runs):
+        assert np.array_equal(one, split)
