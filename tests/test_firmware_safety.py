@@ -88,7 +88,7 @@ def test_constants_the_reasoning_rests_on(consts):
     assert consts["motor_timeout_s"] * 1000 < consts["radio_timeout_ms"]   # the module's own guard
     assert consts["cutoff_v"] < consts["resume_v"]
     assert consts["imu_period_us"] * 3 == consts["period_us"]              # 3 reports per step
-    assert consts["telemetry_bytes"] == 32 and consts["packet_bytes"] == 17
+    assert consts["telemetry_bytes"] == 34 and consts["packet_bytes"] == 17
 
 
 def test_link_lost_coasts_within_300_ms(harness, consts):

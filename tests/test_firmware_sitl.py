@@ -264,6 +264,48 @@ def test_a_motor_reply_later_than_the_wait_is_not_used():
     assert "motor replies came after the 4000 us wait (dropped)" in log["serial"]
 
 
+def missed_share(station, log):
+    """The share of steps since boot whose motor replies missed the wait (telemetry)."""
+    return station.heard[-1][1]["motor_missed"] / (log["check_t_s"][-1] / PERIOD_S)
+
+
+@pytest.mark.parametrize("latency_us", [0, 500, 1000])
+@pytest.mark.parametrize("mode", [sitl.PROJECTION, sitl.POLICY])
+def test_motor_replies_are_read_as_they_arrive_at_module_latencies_up_to_1_ms(mode, latency_us):
+    # The stand-in's receiver passes bytes on as arduino-esp32's driver does (world.cpp,
+    # uart_receive); rock.ino sets a one-byte threshold, so each reply is read as it ends.
+    s, log, driving, station = drive(
+        2.0, setup=lambda s: s.set("motor_latency_us", latency_us),
+        operator=lambda p, t: (mode, (robot.STICK_PRECISE, 0.0)))
+    assert driving[log["check_t_s"] > 0.5].all()
+    assert missed_share(station, log) <= 0.05
+
+
+def test_without_the_receive_threshold_a_steps_replies_come_together_and_too_late():
+    # The driver's defaults (120 bytes or 2 idle symbols) kept, as by a sketch that never set them:
+    # with the module answering 0.5 ms late, the three replies come together after the battery's,
+    # past the 4 ms wait, on every step: the motor is stale and the robot never drives.
+    def setup(s):
+        s.set("motor_latency_us", 500)
+        s.set("uart_config_ignored", 1)
+    s, log, driving, station = drive(2.0, setup=setup)
+    assert not driving.any()
+    assert missed_share(station, log) > 0.95
+    assert "motor replies came after the 4000 us wait (dropped)" in log["serial"]
+
+
+def test_the_modules_flash_is_written_only_when_its_timeout_differs():
+    # A module with another timeout saved gets ours saved once; the watchdog's reboot (the loop
+    # hangs at 1.0 s) finds it set and writes nothing. A module that holds ours is never written.
+    s, log, driving, _ = drive(3.0, events=[(1.0, lambda s, _: s.set("hang_at_us", s.now_us()))],
+                               setup=lambda s: s.set("module_saved_timeout_s", 0.5))
+    assert s.boots == 2 and s.stat("module_saves") == 1
+    assert "timeout was 0.500 s (nan: no reply): 0.100 s saved" in log["serial"]
+    assert driving[log["check_t_s"] > 2.5].all()
+    s, log, driving, _ = drive(1.0, setup=lambda s: s.set("module_saved_timeout_s", 0.1))
+    assert s.stat("module_saves") == 0 and "saved" not in log["serial"]
+
+
 def test_link_lost_coasts_within_300_ms():
     s, log, driving, station = drive(2.0, events=[(1.0, lambda s, st: setattr(st, "silent",
                                                                                 True))])

@@ -87,10 +87,11 @@ static sh2_SensorValue_t imu_value;
 static bool imu_found = false;                  // begin_I2C succeeded: the transport is open
 static bool imu_reports_on = false;             // the report is on since the sensor's last reset
 
-// The motor module's state: its timeout read back, replies that came after the wait.
+// The motor module's state: its timeout read back, replies that came after the wait, and steps
+// whose velocity or angle did not come within it.
 static bool motor_guard_seen = false;
 static uint32_t motor_guard_ms = 0;
-static uint32_t late_motor_replies = 0;
+static uint32_t late_motor_replies = 0, motor_missed = 0;
 
 // Says why the robot does not drive, once every two seconds at most per reason.
 static void say_now_and_then(uint32_t* last_ms, const char* text) {
@@ -120,8 +121,8 @@ static void motor_volts(float volts) {
 }
 
 // The module coasts by itself when it hears nothing for ROCK_MOTOR_TIMEOUT_S: the guard for a hung
-// or crashed ESP32. It is set and read back every second (motor_guard_check), and saved once at
-// boot (save: kept through a module reset; not every second, which would wear its flash).
+// or crashed ESP32. It is set and read back every second (motor_guard_check); save keeps it
+// through a module reset, and writes the module's flash.
 static void motor_set_timeout(bool save) {
   motor.timeout_.set(motor_com, ROCK_MOTOR_TIMEOUT_S);
   if (save) motor.timeout_.save(motor_com);
@@ -159,7 +160,7 @@ static void motor_poll() {
   uint8_t bytes[32];                             // the packet finder holds 64 bytes: feed halves
   int available;
   while ((available = Serial1.available()) > 0) {
-    const size_t n = Serial1.readBytes(bytes, available < 32 ? available : 32);
+    const size_t n = Serial1.read(bytes, available < 32 ? available : 32);  // never waits
     motor_com.SetRxBytes(bytes, n);
     uint8_t* packet;
     uint8_t length;
@@ -169,6 +170,20 @@ static void motor_poll() {
       motor_com.DropPacket();
     }
   }
+}
+
+// At boot: the timeout is saved only when the module's differs (then says what it was), so that
+// neither every boot nor a reboot loop writes its flash. A module holds its saved value after a
+// reset, or the one a boot of this sketch set, which saved it if it differed.
+static float motor_save_timeout_if_changed() {
+  motor.timeout_.get(motor_com);
+  motor_send();
+  const uint32_t asked_ms = millis();
+  while (!motor.timeout_.IsFresh() && millis() - asked_ms < 50) motor_poll();
+  const float was_s = motor.timeout_.IsFresh() ? motor.timeout_.get_reply() : NAN;
+  const bool same = fabsf(was_s - ROCK_MOTOR_TIMEOUT_S) < 1e-3f;   // false for NAN (no reply)
+  motor_set_timeout(!same);
+  return same ? ROCK_MOTOR_TIMEOUT_S : was_s;
 }
 
 // A velocity or angle reply already here at the step start came after the last step's wait: it
@@ -273,7 +288,8 @@ static void send_telemetry(uint8_t mode, uint8_t flags, uint32_t nonce, float ac
   RockTelemetry t = {{'T', 'K'}, ROCK_TELEMETRY_VERSION, mode, flags, nonce, battery.filtered_v,
                      action, motor_velocity, saturate_u16(sense_us), saturate_u16(loop_us),
                      saturate_u16(inference_us), (uint16_t)schedule.overruns,
-                     saturate_u16(recovery.fired), (uint8_t)(recovery.gave_up ? 1 : 0)};
+                     saturate_u16(recovery.fired), (uint8_t)(recovery.gave_up ? 1 : 0),
+                     saturate_u16(motor_missed)};
   esp_now_send(ROCK_STATION_MAC, (const uint8_t*)&t, sizeof(t));
 }
 
@@ -372,9 +388,19 @@ void setup() {
   // The motor first: a reset ESP32 may leave the module driving the last voltage, and imu.begin_I2C
   // below blocks for about half a second.
   Serial1.begin(115200, SERIAL_8N1, PIN_IQ_RX, PIN_IQ_TX);
+  // arduino-esp32 3.x passes received bytes on when 120 wait in the UART's FIFO or the line has
+  // been idle for 2 symbols (HardwareSerial::begin above 57600 baud): a step's three replies,
+  // back to back, would all come after the last. One byte and one symbol: each reply as it ends.
+  const bool uart_ok = Serial1.setRxFIFOFull(1) && Serial1.setRxTimeout(1);
   motor_coast();
-  motor_set_timeout(true);
+  const float timeout_was_s = motor_save_timeout_if_changed();
   Serial.begin(115200);
+  if (timeout_was_s != ROCK_MOTOR_TIMEOUT_S)
+    Serial.printf("rock: the motor module's timeout was %.3f s (nan: no reply): %.3f s saved\n",
+                  timeout_was_s, ROCK_MOTOR_TIMEOUT_S);
+  if (!uart_ok)
+    Serial.println("rock: the motor UART's receive threshold was refused: its replies may come "
+                   "late, and then the robot coasts (motor stale)");
   const esp_reset_reason_t reason = esp_reset_reason();
   if (reason == ESP_RST_TASK_WDT || reason == ESP_RST_PANIC)
     Serial.printf("rock: restarted by the %s\n",
@@ -450,7 +476,7 @@ void loop() {
   rock_battery_update(&battery, battery_in, battery_in ? power.volts_.get_reply() : 0.0f, now_ms);
   motor_request_observations();
   read_imu(now_ms);
-  if (motor_collect(start_us)) rock_fresh_mark(&motor_fresh, now_ms);
+  if (motor_collect(start_us)) rock_fresh_mark(&motor_fresh, now_ms); else motor_missed++;
   const uint32_t sense_us = micros() - start_us;
   if (++steps_since_timeout_sent >= 1000 / ROCK_CONTROL_PERIOD_MS) {
     steps_since_timeout_sent = 0;

@@ -81,7 +81,9 @@ def build(out_dir=None, recovery=True) -> dict:
 class Sitl:
     """The world and the sketch in it; set() takes world.cpp's sitl_set settings: imu_present,
     imu_quantize, imu_anchor_us, imu_nack_from_us / _until_us, imu_stall_from_us / _until_us,
-    imu_reset_at_us, stretch_at_us with stretch_us, hang_at_us, motor_latency_us, motor_reset."""
+    imu_reset_at_us, stretch_at_us with stretch_us, hang_at_us, motor_latency_us, motor_reset,
+    uart_config_ignored (the receiver keeps the driver's defaults, as a sketch that never set its
+    FIFO threshold), module_saved_timeout_s (what the module's flash holds at power-on)."""
 
     def __init__(self, budget=None, build_dir=None, recovery=True):
         import deploy
@@ -194,6 +196,7 @@ class Sitl:
 
     def stat(self, name):
         return {"module_timeouts": self.world.sitl_module_timeouts,
+                "module_saves": self.world.sitl_module_saves,
                 "module_timeout_s": self.world.sitl_module_timeout_s,
                 "loops": self.world.sitl_loops, "boots": self.world.sitl_boots}[name]()
 
@@ -218,15 +221,16 @@ def pack_command(mode, stick, nonce, sequence) -> bytes:
 
 
 def parse_telemetry(data: bytes) -> dict:
-    """rock_core.h's RockTelemetry (version 3: 32 bytes, packed, little-endian)."""
-    if len(data) != 32 or data[:3] != b"TK\x03":
-        raise ValueError(f"telemetry of {len(data)} bytes starting {data[:3]!r}: expected 32, TK 3")
+    """rock_core.h's RockTelemetry (version 4: 34 bytes, packed, little-endian)."""
+    if len(data) != 34 or data[:3] != b"TK\x04":
+        raise ValueError(f"telemetry of {len(data)} bytes starting {data[:3]!r}: expected 34, TK 4")
     f = np.frombuffer(data[9:21], "<f4")
     u = np.frombuffer(data[21:31], "<u2")
     return {"mode": data[3], "flags": data[4], "nonce": int.from_bytes(data[5:9], "little"),
             "battery_v": float(f[0]), "action": float(f[1]), "motor_velocity": float(f[2]),
             "sense_us": int(u[0]), "loop_us": int(u[1]), "inference_us": int(u[2]),
-            "overruns": int(u[3]), "stall_kicks": int(u[4]), "stall_gave_up": bool(data[31])}
+            "overruns": int(u[3]), "stall_kicks": int(u[4]), "stall_gave_up": bool(data[31]),
+            "motor_missed": int.from_bytes(data[32:34], "little")}
 
 
 class Station:

@@ -46,7 +46,14 @@ uint64_t robot_line_free_us = 0, module_line_free_us = 0, module_heard_us = 0;
 std::vector<uint8_t> module_frame;
 bool module_driving = false, module_ever_heard = false;
 float module_volts = 0, module_timeout_s = 0, module_saved_timeout_s = 0;
-uint32_t module_timeouts = 0, motor_latency_us = 0;
+uint32_t module_timeouts = 0, motor_saves = 0, motor_latency_us = 0;
+// The robot's UART receiver, as arduino-esp32 3.x's driver delivers (HardwareSerial.cpp, begin():
+// "if (!_rxFIFOFull) { ... if (baud > 57600 ...) fifoFull = 120; }", _rxTimeout(2)): a byte that
+// arrives waits in the hardware FIFO, invisible to available(), until the FIFO holds rx_full
+// bytes or the line has been idle for rx_timeout symbols (10 bits each at the baud rate).
+std::deque<TimedByte> rx_fifo, rx_ring;
+uint32_t uart_baud = 115200, rx_full = 120, rx_timeout_symbols = 2;
+bool uart_begun = false, uart_config_ignored = false;
 
 // The BNO085: present, reports every period while enabled, faults by time.
 bool imu_present = true, imu_enabled = false, imu_reset_flag = false, imu_quantize = true;
@@ -95,7 +102,8 @@ void module_handle(const std::vector<uint8_t>& f, uint64_t t_us) {
   if (type == 59 && sub == 2 && access == 1) module_driving = false;                // coast
   if (type == 59 && sub == 10 && access == 1) { module_driving = true; module_volts = value; }
   if (type == 59 && sub == 8 && access == 1) module_timeout_s = value;
-  if (type == 59 && sub == 8 && access == 2) module_saved_timeout_s = module_timeout_s;
+  if (type == 59 && sub == 8 && access == 2) { module_saved_timeout_s = module_timeout_s;
+                                                motor_saves++; }                   // its flash
   if (type == 59 && sub == 8 && access == 0) reply_float(59, 8, module_timeout_s, t_us);
   if (type == 59 && sub == 11 && access == 0) reply_float(59, 11, world_motor_angle, t_us);
   if (type == 59 && sub == 12 && access == 0) reply_float(59, 12, world_motor_velocity, t_us);
@@ -213,18 +221,47 @@ void world_uart_write(const uint8_t* bytes, size_t length) {
     to_module.push_back({t += costs[SITL_COST_uart_byte], bytes[i]});
   robot_line_free_us = t;
 }
+// The driver's receive path up to now: bytes into the FIFO, the FIFO into the ring buffer when it
+// reaches rx_full or the line has been idle for rx_timeout_symbols (0: no idle release).
+void uart_receive() {
+  const uint64_t idle_us = (uint64_t)rx_timeout_symbols * 10 * 1000000 / uart_baud;
+  auto release = [] { for (const TimedByte& b : rx_fifo) rx_ring.push_back(b); rx_fifo.clear(); };
+  while (!to_robot.empty() && to_robot.front().t_us <= now_us) {
+    const TimedByte b = to_robot.front();
+    to_robot.pop_front();
+    if (!rx_fifo.empty() && idle_us && b.t_us > rx_fifo.back().t_us + idle_us) release();
+    if (!uart_begun) continue;                                  // no driver yet: the byte is lost
+    rx_fifo.push_back(b);
+    if (rx_fifo.size() >= rx_full) release();
+  }
+  if (!rx_fifo.empty() && idle_us && now_us >= rx_fifo.back().t_us + idle_us) release();
+}
 int world_uart_available() {
-  int n = 0;
-  for (const TimedByte& b : to_robot) { if (b.t_us > now_us) break; ++n; }
-  return n;
+  settle();
+  uart_receive();
+  return (int)rx_ring.size();
 }
 int world_uart_read(uint8_t* bytes, int length) {
+  world_uart_available();
   int n = 0;
-  while (n < length && !to_robot.empty() && to_robot.front().t_us <= now_us) {
-    bytes[n++] = to_robot.front().value;
-    to_robot.pop_front();
+  while (n < length && !rx_ring.empty()) {
+    bytes[n++] = rx_ring.front().value;
+    rx_ring.pop_front();
   }
   return n;
+}
+void world_uart_begin(uint32_t baud, uint32_t fifo_full, uint32_t timeout_symbols) {
+  uart_baud = baud ? baud : 115200;
+  rx_full = fifo_full ? fifo_full : (baud > 57600 ? 120 : 1);
+  rx_timeout_symbols = timeout_symbols;
+  uart_begun = true;
+}
+bool world_uart_configure(uint32_t fifo_full, uint32_t timeout_symbols) {
+  if (!uart_begun) return false;                                // uart NULL before begin()
+  if (uart_config_ignored) return true;                         // a sketch without the call
+  rx_full = fifo_full;
+  rx_timeout_symbols = timeout_symbols;
+  return true;
 }
 
 bool world_imu_nacking() {
@@ -301,7 +338,8 @@ void sitl_power_on() {
   robot_line_free_us = module_line_free_us = module_heard_us = 0;
   module_driving = module_ever_heard = false;
   module_volts = module_timeout_s = module_saved_timeout_s = 0;
-  module_timeouts = 0;
+  module_timeouts = motor_saves = 0;
+  rx_fifo.clear(); rx_ring.clear(); uart_begun = uart_config_ignored = false;
   imu_enabled = imu_reset_flag = false; imu_queue.clear(); imu_anchor_us = 0;
   radio_cb = nullptr; critical_depth = 0; wdt_subscribed = false; wdt_timeout_ms = 0;
   imu_present = imu_quantize = true;
@@ -317,7 +355,8 @@ void sitl_boot(void (*setup)(), void (*loop)()) {
   boot_us = now_us;
   first_loop_us = loops = 0;
   radio_cb = nullptr; critical_depth = 0; wdt_subscribed = false; in_callback = false;
-  to_robot.clear();                                             // the UART's buffer is gone
+  to_robot.clear(); rx_fifo.clear(); rx_ring.clear();           // the UART's buffers are gone
+  uart_begun = false;
   stack.assign(1 << 20, 0);
   getcontext(&sketch_context);
   sketch_context.uc_stack.ss_sp = stack.data();
@@ -363,6 +402,7 @@ int sitl_motor(float* volts) {
   return module_driving ? 1 : 0;
 }
 uint32_t sitl_module_timeouts() { return module_timeouts; }
+uint32_t sitl_module_saves() { return motor_saves; }
 float sitl_module_timeout_s() { return module_timeout_s; }
 
 const void* sitl_infer_model() { return infer_model; }
@@ -414,6 +454,8 @@ int sitl_set(const char* name, double value) {
   else if (n == "stretch_us") stretch_us = (uint32_t)value;
   else if (n == "hang_at_us") hang_at_us = t;
   else if (n == "motor_latency_us") motor_latency_us = (uint32_t)value;
+  else if (n == "uart_config_ignored") uart_config_ignored = value != 0;
+  else if (n == "module_saved_timeout_s") module_saved_timeout_s = module_timeout_s = (float)value;
   else if (n == "motor_reset") {                                // it forgets what was not saved
     module_driving = false;
     module_timeout_s = module_saved_timeout_s;

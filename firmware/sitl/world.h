@@ -5,8 +5,8 @@
 #include <stddef.h>
 #include <stdint.h>
 
-// The costs of the calls the sketch makes, microseconds: firmware.FIRMWARE_BUDGET_US, sent by the host
-// (firmware.sitl) in this order (sitl_cost_names lists them).
+// The costs of the calls the sketch makes, microseconds: firmware.FIRMWARE_BUDGET_US, sent by the
+// host (firmware.sitl) in this order (sitl_cost_names lists them).
 #define SITL_COSTS(X) X(call) X(imu_report) X(imu_poll) X(imu_begin) X(i2c_probe) \
   X(uart_byte) X(motor_latency) X(decide) X(inference_ram) X(inference_flash) X(radio_send) \
   X(boot)
@@ -39,6 +39,8 @@ uint32_t world_random();
 void world_uart_write(const uint8_t* bytes, size_t length);   // to the motor module
 int world_uart_available();
 int world_uart_read(uint8_t* bytes, int length);
+void world_uart_begin(uint32_t baud, uint32_t fifo_full, uint32_t timeout_symbols);
+bool world_uart_configure(uint32_t fifo_full, uint32_t timeout_symbols);  // after begin only
 
 bool world_i2c_probe();                        // the BNO085 ACKs its address now
 bool world_imu_nacking();                      // the BNO085 NACKs now (no time spent)

@@ -71,9 +71,10 @@ void setup() {
 
 static void print_telemetry(const RockTelemetry& t) {
   Serial.printf("mode %u flags 0x%02x battery %.2f V action %+.3f motor %+.1f rad/s sense %u us "
-                "loop %u us inference %u us overruns %u stall kicks %u%s\n", t.mode, t.flags,
-                t.battery_v, t.action, t.motor_velocity_rad_s, t.sense_us, t.loop_us,
-                t.inference_us, t.overruns, t.stall_kicks, t.stall_gave_up ? " (gave up)" : "");
+                "loop %u us inference %u us overruns %u stall kicks %u%s motor missed %u\n", t.mode,
+                t.flags, t.battery_v, t.action, t.motor_velocity_rad_s, t.sense_us, t.loop_us,
+                t.inference_us, t.overruns, t.stall_kicks, t.stall_gave_up ? " (gave up)" : "",
+                t.motor_missed);
 }
 
 void loop() {

@@ -28,18 +28,43 @@ class String {
   std::string text_;
 };
 
-// Serial (USB CDC) is text for the host; Serial1 is the motor module's UART.
+// Serial (USB CDC) is text for the host; Serial1 is the motor module's UART, whose receiver
+// (world.cpp, uart_receive) holds bytes back as the ESP32's driver does. As in arduino-esp32 3.x
+// (cores/esp32/HardwareSerial.cpp): setRxFIFOFull and setRxTimeout fail before begin() (no uart
+// yet) but keep their values for it, and setRxFIFOFull takes 1..126 (SOC_UART_FIFO_LEN - 2);
+// readBytes waits up to the Stream timeout (1000 ms) for all it asked, read never waits.
 class HardwareSerial {
  public:
   explicit HardwareSerial(bool to_module) : to_module_(to_module) {}
-  void begin(unsigned long, uint32_t = SERIAL_8N1, int8_t = -1, int8_t = -1) {}
+  void begin(unsigned long baud, uint32_t = SERIAL_8N1, int8_t = -1, int8_t = -1) {
+    if (to_module_) world_uart_begin((uint32_t)baud, rx_full_, rx_timeout_);
+    begun_ = true;
+  }
+  bool setRxFIFOFull(uint8_t bytes) {
+    if (bytes == 0 || bytes >= 127) return false;
+    rx_full_ = bytes;
+    return begun_ && (!to_module_ || world_uart_configure(rx_full_, rx_timeout_));
+  }
+  bool setRxTimeout(uint8_t symbols) {
+    rx_timeout_ = symbols;
+    return begun_ && (!to_module_ || world_uart_configure(rx_full_, rx_timeout_));
+  }
   size_t write(const uint8_t* bytes, size_t length) {
     if (to_module_) world_uart_write(bytes, length);
     return length;
   }
   int available() { return to_module_ ? world_uart_available() : 0; }
-  size_t readBytes(uint8_t* bytes, size_t length) {
+  size_t read(uint8_t* bytes, size_t length) {
     return to_module_ ? (size_t)world_uart_read(bytes, (int)length) : 0;
+  }
+  size_t readBytes(uint8_t* bytes, size_t length) {
+    size_t n = read(bytes, length);
+    for (uint32_t waited_us = 0; to_module_ && n < length && waited_us < 1000000;
+         waited_us += 100) {
+      world_spend_us(100);
+      n += read(bytes + n, length - n);
+    }
+    return n;
   }
   size_t printf(const char* format, ...) __attribute__((format(printf, 2, 3))) {
     char text[512];
@@ -51,10 +76,14 @@ class HardwareSerial {
     return n < 0 ? 0 : (size_t)n;
   }
   size_t println(const char* text) { return printf("%s\n", text); }
+
  private:
-  bool to_module_;
+  bool to_module_, begun_ = false;
+  uint8_t rx_full_ = 0, rx_timeout_ = 2;       // 0: begin() chooses (120 above 57600 baud)
 };
-inline HardwareSerial Serial(false), Serial1(true);
+// static, not inline: GCC makes an inline variable one object in the whole process
+// (STB_GNU_UNIQUE), which every later boot's fresh copy of the sketch would share.
+static HardwareSerial Serial(false), Serial1(true);
 #define F(text) (text)
 
 // FreeRTOS critical sections: the radio callback (world.cpp) waits while one is held.

@@ -7,4 +7,4 @@ class WiFiClass {
   bool mode(int) { return true; }
   String macAddress() { return String("24:6F:28:00:00:02"); }
 };
-inline WiFiClass WiFi;
+static WiFiClass WiFi;

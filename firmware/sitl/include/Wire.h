@@ -9,4 +9,4 @@ class TwoWire {
   void beginTransmission(uint8_t) {}
   uint8_t endTransmission(bool = true) { return world_i2c_probe() ? 0 : 2; }
 };
-inline TwoWire Wire;
+static TwoWire Wire;

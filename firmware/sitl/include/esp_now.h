@@ -7,7 +7,7 @@ typedef struct { uint8_t peer_addr[6]; uint8_t lmk[16]; uint8_t channel; int ifi
                  bool encrypt; void* priv; } esp_now_peer_info_t;
 typedef struct { uint8_t* src_addr; uint8_t* des_addr; void* rx_ctrl; } esp_now_recv_info_t;
 typedef void (*esp_now_recv_cb_t)(const esp_now_recv_info_t*, const uint8_t*, int);
-inline esp_now_recv_cb_t sitl_recv_cb = nullptr;
+static esp_now_recv_cb_t sitl_recv_cb = nullptr;   // static: each boot's copy its own
 inline void sitl_recv_trampoline(const uint8_t* mac, const uint8_t* data, int length) {
   esp_now_recv_info_t info = {const_cast<uint8_t*>(mac), nullptr, nullptr};
   sitl_recv_cb(&info, data, length);

@@ -304,8 +304,9 @@ static inline void rock_pack_command(uint8_t mode, float sx, float sy, uint32_t 
                          ROCK_FLAG_MOTOR_STALE | ROCK_FLAG_BATTERY_UNKNOWN)
 
 // Telemetry back to the station, about 10 Hz (every 8th step).
-// Version 3 adds the stall recovery's kicks since boot and whether it has given up.
-#define ROCK_TELEMETRY_VERSION 3
+// Version 3 adds the stall recovery's kicks since boot and whether it has given up; version 4 the
+// steps whose motor replies missed the wait.
+#define ROCK_TELEMETRY_VERSION 4
 struct __attribute__((packed)) RockTelemetry {
   uint8_t magic[2];            // 'T' 'K'
   uint8_t version;             // ROCK_TELEMETRY_VERSION
@@ -321,8 +322,9 @@ struct __attribute__((packed)) RockTelemetry {
   uint16_t overruns;           // steps that started late and were resynchronised, since boot
   uint16_t stall_kicks;        // rock_recovery_action's kicks since boot (saturating)
   uint8_t stall_gave_up;       // 1: recovery gave up (a robot against a wall), until re-armed
+  uint16_t motor_missed;       // steps since boot whose velocity or angle missed the wait (sat.)
 };
-static_assert(sizeof(RockTelemetry) == 32, "the station reads this layout byte for byte");
+static_assert(sizeof(RockTelemetry) == 34, "the station reads this layout byte for byte");
 
 // Pairing. ESP-NOW encrypts only frames to a peer that is one device, with keys both sides share.
 // The keys come from rock_secrets.h or rock_config.h (deploy.py --robot-mac, random per pairing);
