@@ -265,6 +265,26 @@ def test_a_momentary_sag_does_not_reset_the_jump(harness):
     assert all(int(s[1]) & JUMPING for s in steps[:30]) and not int(steps[30][1]) & JUMPING
 
 
+@pytest.mark.parametrize("sag_v, completes", [(17.0, True), (16.0, False)])
+def test_a_spin_ends_on_a_sag_it_can_afford_and_stops_below_the_floor(harness, sag_v, completes):
+    # A pack shown at 21.5 V, resting at 20.6 V for 2.4 s (the average 20.68 V), reads 17 V from
+    # the spin's first step: the average crosses the 20 V cutoff 204 ms into the 360 ms spin. The
+    # spin ends (30 steps at 15 V), coasts, and the cutoff stops the robot; at 16 V, under the
+    # 16.5 V floor (ROCK_BATTERY_SPIN_FLOOR_V), the crossing (156 ms in) ends the spin at once.
+    lines = ["link_start 8", "battery_init", "battery 0 1 21.5"]
+    lines += [f"battery {12 * k} 1 20.6" for k in range(1, 200)]
+    for k in range(40):
+        lines += jump_lines(2400 + 12 * k, True, sag_v, packet_seq=k + 1)
+    steps = [s for _, s in steps_of(harness, lines)]
+    low = [bool(int(s[1]) & LOW_BATTERY) for s in steps]
+    crossed = low.index(True)
+    assert crossed == (17 if completes else 13)
+    spun = sum(1 for s in steps if s[0] == JUMP and s[3] == 15 and s[4] == 0)
+    assert steps[spun - 1][0] == JUMP and spun == (30 if completes else crossed)
+    assert all(s[4] == 1 and int(s[2]) == 3 for s in steps[spun:])  # then coasting, done
+    assert all(s[0] == STOP for s in steps[spun + 1:])              # and stopped
+
+
 def test_an_interrupted_jump_does_not_start_again_by_itself(harness, consts):
     # Spinning from t = 6 ms (it would end at 6 + 360 = 366); the station's packets stop after
     # t = 53, so the link is lost at 53 + 252 = 305: the step at 306 aborts the spin (DONE, coast).

@@ -365,6 +365,9 @@ static inline bool rock_mac_is_unicast(const uint8_t mac[6]) {
 #ifndef ROCK_BATTERY_STALE_MS
 #define ROCK_BATTERY_STALE_MS 1000      // no plausible reading this long: the voltage is unknown
 #endif
+#ifndef ROCK_BATTERY_SPIN_FLOOR_V
+#define ROCK_BATTERY_SPIN_FLOOR_V 16.5f  // 2.75 V a cell under load: a begun spin ends above it
+#endif
 #define ROCK_BATTERY_MIN_PLAUSIBLE_V 5.0f    // outside 5-30 V a reading is a failed read, no sample
 #define ROCK_BATTERY_MAX_PLAUSIBLE_V 30.0f
 #ifndef ROCK_IMU_PERIOD_US
@@ -453,13 +456,14 @@ static inline bool rock_link_renew_if_lost(RockLink* l, uint32_t now_ms, uint32_
 // and a sustained one crosses the cutoff. Hysteresis: low below ROCK_BATTERY_CUTOFF_V, and low
 // stays low until the average is above ROCK_BATTERY_RESUME_V. It starts low: a pack must prove
 // itself first.
-struct RockBattery { float filtered_v; bool has_value; bool low; uint32_t last_ms; };
+struct RockBattery { float filtered_v; bool has_value; bool low; uint32_t last_ms; float last_v; };
 
 static inline void rock_battery_init(RockBattery* b) {
   b->filtered_v = 0.0f;
   b->has_value = false;
   b->low = true;
   b->last_ms = 0;
+  b->last_v = 0.0f;
 }
 
 // read_ok false (no reply) or an implausible value is not a sample: it changes nothing.
@@ -473,6 +477,7 @@ static inline void rock_battery_update(RockBattery* b, bool read_ok, float volts
     }
     b->has_value = true;
     b->last_ms = now_ms;
+    b->last_v = volts;
   }
   if (b->has_value && b->low && b->filtered_v > ROCK_BATTERY_RESUME_V) b->low = false;
   else if (b->has_value && !b->low && b->filtered_v < ROCK_BATTERY_CUTOFF_V) b->low = true;
@@ -571,14 +576,23 @@ struct RockInputs {
 };
 struct RockDecision { uint8_t mode; uint8_t flags; float jump_volts; bool jump_coast; };
 
+// The affordable sag: a spin that has begun ends (ROCK_JUMP_SPIN_MS) though the average crosses
+// the cutoff under its load, as long as the readings stay at or above ROCK_BATTERY_SPIN_FLOOR_V (a
+// pack resting at 20.6 V that sags to 17 V crosses 20 V about 190 ms into the 360 ms spin). The
+// cutoff then stops the robot when the spin ends; any other stop, or a reading below the floor,
+// ends it at once. A jump never starts on a low battery.
 static inline RockDecision rock_decide(const RockInputs* in, const RockBattery* battery,
                                        RockJump* jump, float motor_angle, float motor_velocity,
                                        uint32_t now_ms) {
   RockDecision d;
   d.flags = rock_safety_flags(in->link_alive, in->imu_fresh, in->motor_fresh, battery, now_ms,
                               in->policy_ready);
-  d.mode = rock_drive_mode(in->commanded, d.flags);
-  const bool held = in->commanded == ROCK_MODE_JUMP, safe = (d.flags & ROCK_FLAGS_STOP) == 0;
+  const bool held = in->commanded == ROCK_MODE_JUMP;
+  uint8_t stops = d.flags;
+  if (held && jump->phase == ROCK_JUMP_SPIN && battery->last_v >= ROCK_BATTERY_SPIN_FLOOR_V)
+    stops &= (uint8_t)~ROCK_FLAG_LOW_BATTERY;
+  d.mode = rock_drive_mode(in->commanded, stops);
+  const bool safe = (stops & ROCK_FLAGS_STOP) == 0;
   if (held && !safe) rock_jump_abort(jump);
   d.jump_volts = rock_jump_volts(jump, held, motor_angle, motor_velocity, now_ms, &d.jump_coast);
   if (!safe) d.jump_coast = true;
