@@ -306,6 +306,45 @@ def test_the_modules_flash_is_written_only_when_its_timeout_differs():
     assert s.stat("module_saves") == 0 and "saved" not in log["serial"]
 
 
+@pytest.mark.parametrize("timeout_set", [True, False])
+def test_a_usb_host_that_stops_reading_never_stalls_the_loop(timeout_set):
+    # From 1.0 s the USB host is attached but not reading, and the module answers 5 ms late, so the
+    # sketch has something to say every second. HWCDC's TX ring (256 bytes) fills; a write that
+    # does not fit waits tx_timeout_ms: rock.ino's 0 drops it at once, and the loop keeps its
+    # period. With HWCDC's 100 ms kept, that write stalls the loop for 8 steps (overruns).
+    def stall(s, _):
+        s.set("serial_host_stalled", 1)
+        s.set("motor_latency_us", 5000)
+    s, log, driving, station = drive(
+        8.0, events=[(1.0, stall)],
+        setup=None if timeout_set else lambda s: s.set("serial_timeout_ignored", 1))
+    overruns = station.heard[-1][1]["overruns"]
+    assert overruns == 0 if timeout_set else overruns >= 1
+
+
+@pytest.mark.parametrize("call, drives, says", [
+    ("Wire.begin", False, "Wire.begin failed"),
+    ("WiFi.mode", False, "ESP-NOW start failed: the link stays lost"),
+    ("esp_now_init", False, "ESP-NOW start failed: the link stays lost"),
+    ("esp_task_wdt", False, "refusing to run: the task watchdog could not be started"),
+    ("esp_now_send", False, "telemetry packets refused by ESP-NOW (dropped)"),
+    ("model_version", True, "the model's schema is version 4, this TFLite Micro reads 3")])
+def test_a_failing_call_is_said_and_leaves_a_safe_robot(call, drives, says):
+    # Each call the sketch makes at boot or every step, failing as its library reports it: the
+    # robot says so and drives only where the failure costs no safety (a model of another schema:
+    # projection mode still drives). Telemetry carries the robot's nonce, which the station's
+    # commands must echo: with every send refused the link never comes up, and the robot coasts.
+    s, log, driving, _ = drive(2.0, setup=lambda s: s.set(f"fail:{call}", 1), hold=False)
+    assert says in log["serial"]
+    assert driving[log["check_t_s"] > 0.5].all() if drives else not driving.any()
+
+
+def test_a_model_of_another_schema_leaves_policy_mode_coasting():
+    s, log, driving, _ = drive(1.0, setup=lambda s: s.set("fail:model_version", 1), hold=False,
+                               operator=lambda p, t: (sitl.POLICY, (1.0, 0.0)))
+    assert not driving.any() and not s.inferences
+
+
 def test_link_lost_coasts_within_300_ms():
     s, log, driving, station = drive(2.0, events=[(1.0, lambda s, st: setattr(st, "silent",
                                                                                 True))])

@@ -20,6 +20,9 @@
 #include "tensorflow/lite/micro/micro_interpreter.h"
 #include "tensorflow/lite/micro/micro_mutable_op_resolver.h"
 #include "tensorflow/lite/schema/schema_generated.h"
+#ifndef TFLITE_SCHEMA_VERSION     // tensorflow/lite/version.h's, which TFLite Micro does not ship
+#define TFLITE_SCHEMA_VERSION 3
+#endif
 
 #include "model_data.h"
 #include <rock_core.h>
@@ -281,6 +284,8 @@ static void on_receive(const esp_now_recv_info_t* info, const uint8_t* data, int
   portEXIT_CRITICAL(&link_lock);
 }
 
+static uint32_t telemetry_failures = 0;         // esp_now_send refused (its queue full, ...)
+
 static uint16_t saturate_u16(uint32_t x) { return (uint16_t)(x > 65535 ? 65535 : x); }
 
 static void send_telemetry(uint8_t mode, uint8_t flags, uint32_t nonce, float action,
@@ -290,7 +295,8 @@ static void send_telemetry(uint8_t mode, uint8_t flags, uint32_t nonce, float ac
                      saturate_u16(inference_us), (uint16_t)schedule.overruns,
                      saturate_u16(recovery.fired), (uint8_t)(recovery.gave_up ? 1 : 0),
                      saturate_u16(motor_missed)};
-  esp_now_send(ROCK_STATION_MAC, (const uint8_t*)&t, sizeof(t));
+  if (esp_now_send(ROCK_STATION_MAC, (const uint8_t*)&t, sizeof(t)) != ESP_OK)
+    telemetry_failures++;                        // never retried in the step; said once a second
 }
 
 // A broadcast or placeholder pairing would obey anyone in range: the robot refuses to run on one.
@@ -303,7 +309,7 @@ static const char* check_pairing() {
 }
 
 static bool start_radio() {
-  WiFi.mode(WIFI_STA);
+  if (!WiFi.mode(WIFI_STA)) return false;
   esp_now_peer_info_t peer = {};
   memcpy(peer.peer_addr, ROCK_STATION_MAC, 6);
   memcpy(peer.lmk, espnow_lmk, ROCK_KEY_BYTES);
@@ -343,6 +349,11 @@ static bool policy_selftest() {
 
 static void setup_policy() {
   const tflite::Model* model = tflite::GetModel(g_rock_model);
+  if (model->version() != TFLITE_SCHEMA_VERSION) {
+    Serial.printf("rock: the model's schema is version %u, this TFLite Micro reads %d: policy "
+                  "mode coasts\n", (unsigned)model->version(), TFLITE_SCHEMA_VERSION);
+    return;                                      // policy_ready stays false
+  }
   ROCK_REGISTER_OPS(resolver);
   static tflite::MicroInterpreter static_interpreter(model, resolver, tensor_arena,
                                                      ROCK_ARENA_BYTES);
@@ -378,11 +389,18 @@ static bool run_policy(float* action, uint32_t* inference_us) {
 
 // The loop task's watchdog (ESP-IDF 5.x): a loop() that hangs restarts the ESP32, whose setup()
 // commands coast first. The configuration replaces the core's; the idle tasks are not watched.
-static void start_loop_watchdog() {
+// False when it could not be set up: then nothing would restart a hung loop, and the robot refuses
+// to drive.
+static bool start_loop_watchdog() {
   const esp_task_wdt_config_t config = {LOOP_WATCHDOG_MS, 0, true};
-  if (esp_task_wdt_reconfigure(&config) != ESP_OK) esp_task_wdt_init(&config);
-  esp_task_wdt_add(nullptr);
+  if (esp_task_wdt_reconfigure(&config) != ESP_OK && esp_task_wdt_init(&config) != ESP_OK)
+    return false;
+  const esp_err_t added = esp_task_wdt_add(nullptr);
+  return added == ESP_OK || added == ESP_ERR_INVALID_ARG;       // INVALID_ARG: already watched
 }
+
+static const char* const NO_WATCHDOG =
+    "the task watchdog could not be started: a hung loop would never restart";
 
 void setup() {
   // The motor first: a reset ESP32 may leave the module driving the last voltage, and imu.begin_I2C
@@ -395,6 +413,9 @@ void setup() {
   motor_coast();
   const float timeout_was_s = motor_save_timeout_if_changed();
   Serial.begin(115200);
+  // USB serial (HWCDC) waits up to 100 ms for a host that is attached but not reading, then drops:
+  // 0 drops at once, so that no message can stall the loop.
+  Serial.setTxTimeoutMs(0);
   if (timeout_was_s != ROCK_MOTOR_TIMEOUT_S)
     Serial.printf("rock: the motor module's timeout was %.3f s (nan: no reply): %.3f s saved\n",
                   timeout_was_s, ROCK_MOTOR_TIMEOUT_S);
@@ -409,13 +430,15 @@ void setup() {
   refusal = check_pairing();
   if (refusal != nullptr) {                      // loop() keeps coasting and says why
     WiFi.mode(WIFI_STA);                         // for the MAC only: no radio is started
-    start_loop_watchdog();
+    start_loop_watchdog();                       // it refuses already, with or without one
     return;
   }
 
-  Wire.begin(PIN_IMU_SDA, PIN_IMU_SCL, I2C_HZ);  // begin_I2C's own Wire.begin() keeps this clock
+  // begin_I2C's own Wire.begin() keeps this clock; a bus that does not start leaves no IMU.
+  const bool wire_ok = Wire.begin(PIN_IMU_SDA, PIN_IMU_SCL, I2C_HZ);
   Wire.setTimeOut(I2C_TIMEOUT_MS);
-  imu_found = imu.begin_I2C();
+  if (!wire_ok) Serial.println("rock: Wire.begin failed (I2C pins or driver)");
+  imu_found = wire_ok && imu.begin_I2C();
   if (imu_found) {
     imu.getSensorEvent(&imu_value);              // the library's decode target, before any enable
     imu.wasReset();                              // begin_I2C's own reset: the enable follows
@@ -443,7 +466,7 @@ void setup() {
     Serial.println("rock: the motor module's timeout is not confirmed: the robot drives only "
                    "once it is read back");
   Serial.printf("rock: robot MAC %s\n", WiFi.macAddress().c_str());
-  start_loop_watchdog();
+  if (!start_loop_watchdog()) refusal = NO_WATCHDOG;
 }
 
 // Coasts, and says why every two seconds, with the MAC that pairing needs.
@@ -481,6 +504,12 @@ void loop() {
   if (++steps_since_timeout_sent >= 1000 / ROCK_CONTROL_PERIOD_MS) {
     steps_since_timeout_sent = 0;
     motor_set_timeout(false);
+    static uint32_t failures_said = 0;
+    if (telemetry_failures != failures_said) {
+      failures_said = telemetry_failures;
+      Serial.printf("rock: %u telemetry packets refused by ESP-NOW (dropped)\n",
+                    (unsigned)telemetry_failures);
+    }
     if (late_motor_replies != late_replies_said) {
       late_replies_said = late_motor_replies;
       Serial.printf("rock: %u motor replies came after the %d us wait (dropped)\n",

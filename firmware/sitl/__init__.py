@@ -83,7 +83,9 @@ class Sitl:
     imu_quantize, imu_anchor_us, imu_nack_from_us / _until_us, imu_stall_from_us / _until_us,
     imu_reset_at_us, stretch_at_us with stretch_us, hang_at_us, motor_latency_us, motor_reset,
     uart_config_ignored (the receiver keeps the driver's defaults, as a sketch that never set its
-    FIFO threshold), module_saved_timeout_s (what the module's flash holds at power-on)."""
+    FIFO threshold), module_saved_timeout_s (what the module's flash holds at power-on),
+    serial_host_stalled (a USB host attached but not reading), serial_timeout_ignored (USB writes
+    wait HWCDC's 100 ms, as by a sketch that never set it)."""
 
     def __init__(self, budget=None, build_dir=None, recovery=True):
         import deploy

@@ -11,6 +11,7 @@
 #include <ucontext.h>
 
 #include <deque>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -33,6 +34,10 @@ bool in_sketch = false, in_callback = false;
 void (*sketch_setup)() = nullptr;
 void (*sketch_loop)() = nullptr;
 std::string serial_text, panic_text;
+bool serial_host_stalled = false, serial_connected = true;   // the USB host, and HWCDC's view of it
+bool serial_timeout_ignored = false;                          // a sketch that never set its timeout
+std::set<std::string> failing;                                // calls that return their failure
+size_t serial_tx_used = 0;
 int reset_reason = 0, boots = 0;
 uint64_t random_state = 0x9E3779B97F4A7C15ull;
 
@@ -200,7 +205,20 @@ extern "C" {
 uint32_t world_micros() { return (uint32_t)(now_us - boot_us); }
 void world_cost(int cost) { advance(costs[cost]); }
 void world_spend_us(uint32_t us) { advance(us); }
-void world_serial(const char* text) { serial_text += text; }
+// USB serial as arduino-esp32 3.x's HWCDC writes it (cores/esp32/HWCDC.cpp, write): a host that
+// reads takes every byte; one attached but not reading fills the 256-byte TX ring, and the write
+// that does not fit waits up to tx_timeout_ms (100 by default), then marks the port disconnected,
+// and later writes drop at once until the host reads again.
+void world_serial(const char* text, uint32_t tx_timeout_ms) {
+  const size_t n = strlen(text);
+  if (!serial_host_stalled) { serial_text += text; return; }
+  if (!serial_connected) return;
+  if (serial_tx_used + n <= 256) { serial_tx_used += n; serial_text += text; return; }
+  world_spend_us(tx_timeout_ms * 1000);
+  serial_connected = false;
+}
+bool world_serial_timeout_ignored() { return serial_timeout_ignored; }
+bool world_fails(const char* call) { return failing.count(call) > 0; }
 uint32_t world_random() {
   random_state ^= random_state << 13; random_state ^= random_state >> 7;
   random_state ^= random_state << 17;
@@ -334,6 +352,8 @@ void sitl_power_on() {
   now_us = boot_us = horizon_us = first_loop_us = loops = 0;
   random_state = 0x9E3779B97F4A7C15ull;
   state = IDLE; serial_text.clear(); panic_text.clear(); reset_reason = 0; boots = 0;
+  serial_host_stalled = serial_timeout_ignored = false; serial_connected = true; serial_tx_used = 0;
+  failing.clear();
   to_module.clear(); to_robot.clear(); module_frame.clear(); radio_in.clear(); radio_out.clear();
   robot_line_free_us = module_line_free_us = module_heard_us = 0;
   module_driving = module_ever_heard = false;
@@ -455,6 +475,15 @@ int sitl_set(const char* name, double value) {
   else if (n == "hang_at_us") hang_at_us = t;
   else if (n == "motor_latency_us") motor_latency_us = (uint32_t)value;
   else if (n == "uart_config_ignored") uart_config_ignored = value != 0;
+  else if (n == "serial_timeout_ignored") serial_timeout_ignored = value != 0;
+  else if (n.rfind("fail:", 0) == 0) {                          // fail:<call>, 1 fails, 0 not
+    if (value != 0) failing.insert(n.substr(5)); else failing.erase(n.substr(5));
+  }
+  else if (n == "serial_host_stalled") {                        // attached, not reading (or again)
+    serial_host_stalled = value != 0;
+    serial_connected = true;
+    serial_tx_used = 0;
+  }
   else if (n == "module_saved_timeout_s") module_saved_timeout_s = module_timeout_s = (float)value;
   else if (n == "motor_reset") {                                // it forgets what was not saved
     module_driving = false;

@@ -32,7 +32,9 @@ extern "C" {
 uint32_t world_micros();                       // since this boot
 void world_cost(int cost);                     // one call: time advances by its table entry
 void world_spend_us(uint32_t us);              // time advances by us
-void world_serial(const char* text);
+void world_serial(const char* text, uint32_t tx_timeout_ms);   // USB, HWCDC
+bool world_serial_timeout_ignored();
+bool world_fails(const char* call);            // the host made this call fail (sitl_set fail:...)
 uint32_t world_random();
 [[noreturn]] void world_panic(const char* why); // the chip's panic handler: reboot
 

@@ -54,6 +54,9 @@ class HardwareSerial {
     return length;
   }
   int available() { return to_module_ ? world_uart_available() : 0; }
+  void setTxTimeoutMs(uint32_t ms) {           // HWCDC's: how long a write may wait for the host
+    if (!to_module_ && !world_serial_timeout_ignored()) tx_timeout_ms_ = ms;
+  }
   size_t read(uint8_t* bytes, size_t length) {
     return to_module_ ? (size_t)world_uart_read(bytes, (int)length) : 0;
   }
@@ -72,7 +75,7 @@ class HardwareSerial {
     va_start(args, format);
     const int n = vsnprintf(text, sizeof(text), format, args);
     va_end(args);
-    if (!to_module_) world_serial(text);
+    if (!to_module_) world_serial(text, tx_timeout_ms_);
     return n < 0 ? 0 : (size_t)n;
   }
   size_t println(const char* text) { return printf("%s\n", text); }
@@ -80,6 +83,7 @@ class HardwareSerial {
  private:
   bool to_module_, begun_ = false;
   uint8_t rx_full_ = 0, rx_timeout_ = 2;       // 0: begin() chooses (120 above 57600 baud)
+  uint32_t tx_timeout_ms_ = 100;               // HWCDC's tx_timeout_ms
 };
 // static, not inline: GCC makes an inline variable one object in the whole process
 // (STB_GNU_UNIQUE), which every later boot's fresh copy of the sketch would share.

@@ -4,7 +4,7 @@
 #define WIFI_STA 1
 class WiFiClass {
  public:
-  bool mode(int) { return true; }
+  bool mode(int) { return !world_fails("WiFi.mode"); }   // false: esp_wifi_init/set_mode failed
   String macAddress() { return String("24:6F:28:00:00:02"); }
 };
 static WiFiClass WiFi;

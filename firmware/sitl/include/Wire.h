@@ -4,7 +4,7 @@
 #include <Arduino.h>
 class TwoWire {
  public:
-  bool begin(int, int, uint32_t) { return true; }
+  bool begin(int, int, uint32_t) { return !world_fails("Wire.begin"); }  // false: no driver
   void setTimeOut(uint16_t) {}
   void beginTransmission(uint8_t) {}
   uint8_t endTransmission(bool = true) { return world_i2c_probe() ? 0 : 2; }

@@ -12,7 +12,7 @@ inline void sitl_recv_trampoline(const uint8_t* mac, const uint8_t* data, int le
   esp_now_recv_info_t info = {const_cast<uint8_t*>(mac), nullptr, nullptr};
   sitl_recv_cb(&info, data, length);
 }
-inline esp_err_t esp_now_init() { return ESP_OK; }
+inline esp_err_t esp_now_init() { return world_fails("esp_now_init") ? ESP_FAIL : ESP_OK; }
 inline esp_err_t esp_now_set_pmk(const uint8_t*) { return ESP_OK; }
 inline esp_err_t esp_now_add_peer(const esp_now_peer_info_t*) { return ESP_OK; }
 inline esp_err_t esp_now_register_recv_cb(esp_now_recv_cb_t cb) {
@@ -20,7 +20,9 @@ inline esp_err_t esp_now_register_recv_cb(esp_now_recv_cb_t cb) {
   world_radio_register(sitl_recv_trampoline);
   return ESP_OK;
 }
+#define ESP_ERR_ESPNOW_NO_MEM 0x3067    // ESP_ERR_ESPNOW_BASE + 3: the send queue is full
 inline esp_err_t esp_now_send(const uint8_t*, const uint8_t* data, size_t length) {
+  if (world_fails("esp_now_send")) return ESP_ERR_ESPNOW_NO_MEM;
   world_radio_send(data, (int)length);
   return ESP_OK;
 }

@@ -10,3 +10,4 @@ inline esp_reset_reason_t esp_reset_reason() {
 typedef int esp_err_t;
 #define ESP_OK 0
 #define ESP_FAIL -1
+#define ESP_ERR_INVALID_ARG 0x102    // esp_err.h
