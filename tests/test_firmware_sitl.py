@@ -212,10 +212,27 @@ def test_a_non_unit_stick_reaches_the_policy_as_rock_stick_command_gives_it(defl
     assert not np.array_equal(unit, last[columns])        # a normalised command would not pass
 
 
+def test_a_hang_in_the_imus_start_reboots_by_the_watchdog_and_the_next_boot_drives():
+    # The BNO085's product-ID reply is lost at the first begin_I2C, which then waits for ever: the
+    # watchdog, armed from power-on at 2 s, reboots the ESP32, whose second begin_I2C succeeds.
+    s, log, driving, _ = drive(1.0, setup=lambda s: s.set("imu_lose_prodid", 1))
+    assert s.boots == 2 and "task watchdog" in s.panics[0][1]
+    assert driving[log["check_t_s"] > 0.5].all()
+
+
+def test_an_imu_that_comes_late_is_found_without_a_reset():
+    # No BNO085 at boot; it answers from 1.0 s: the loop looks for it every second and drives.
+    s, log, driving, _ = drive(4.0, setup=lambda s: s.set("imu_present", 0),
+                               events=[(1.0, lambda s, _: s.set("imu_present", 1))])
+    t = log["check_t_s"]
+    assert not driving[t < 1.0].any() and driving[t > 2.6].all() and s.boots == 1
+    assert "rock: BNO085 found" in log["serial"]
+
+
 def test_imu_absent_at_boot_coasts_and_says_why():
     s, log, driving, _ = drive(1.0, setup=lambda s: s.set("imu_present", 0))
     assert s.panics == [] and s.boots == 1 and not driving.any()
-    assert "no BNO085 at boot" in log["serial"]
+    assert "BNO085 not found" in log["serial"] and "no BNO085: the IMU stays stale" in log["serial"]
 
 
 def test_imu_stalling_mid_run_coasts_within_the_freshness_limit():

@@ -40,6 +40,11 @@ static const int IMU_MAX_READS = 8;             // 3 reports are due per step; m
 // The task watchdog restarts the ESP32 when loop() has not come round for this long; the motor
 // module's own timeout (ROCK_MOTOR_TIMEOUT_S) has coasted the motor by then.
 static const uint32_t LOOP_WATCHDOG_MS = 200;
+// From power-on until setup() ends, and around a later start of the IMU, the limit is this: above
+// begin_I2C's 0.35 s (its resets, delay(300) and the reset advert) and setup()'s waits, while
+// sh2's product-ID exchange, which has no timeout, can hang begin_I2C for ever.
+static const uint32_t BOOT_WATCHDOG_MS = 2000;
+static const uint32_t IMU_RETRY_MS = 1000;      // a missing BNO085 is looked for this often
 // The robot drives only while the module's timeout was read back as set within this time (it is
 // sent and read back every second).
 static const uint32_t MOTOR_GUARD_MAX_AGE_MS = 2500;
@@ -88,6 +93,7 @@ static uint8_t last_mode = ROCK_MODE_STOP;
 // for the whole run, given before the first enable (until then the library's pointer is NULL).
 static sh2_SensorValue_t imu_value;
 static bool imu_found = false;                  // begin_I2C succeeded: the transport is open
+static bool wire_started = false;               // Wire.begin succeeded
 static bool imu_reports_on = false;             // the report is on since the sensor's last reset
 
 // The motor module's state: its timeout read back, replies that came after the wait, and steps
@@ -219,6 +225,21 @@ static bool motor_collect(uint32_t start_us) {
   }
 }
 
+// The loop task's watchdog (ESP-IDF 5.x): a loop() that hangs restarts the ESP32, whose setup()
+// commands coast first. The configuration replaces the core's; the idle tasks are not watched.
+// False when it could not be set up: then nothing would restart a hung loop, and the robot refuses
+// to drive.
+static bool start_watchdog(uint32_t timeout_ms) {
+  const esp_task_wdt_config_t config = {timeout_ms, 0, true};
+  if (esp_task_wdt_reconfigure(&config) != ESP_OK && esp_task_wdt_init(&config) != ESP_OK)
+    return false;
+  const esp_err_t added = esp_task_wdt_add(nullptr);
+  return added == ESP_OK || added == ESP_ERR_INVALID_ARG;       // INVALID_ARG: already watched
+}
+
+static const char* const NO_WATCHDOG =
+    "the task watchdog could not be started: a hung loop would never restart";
+
 // The IMU.
 
 // One report, the gyro-integrated rotation vector (GIRV), carries orientation and angular velocity
@@ -237,11 +258,27 @@ static bool enable_imu_reports() {
   return imu.enableReport(SH2_GYRO_INTEGRATED_RV, ROCK_IMU_PERIOD_US);
 }
 
+// begin_I2C, then the decode target and the report. begin_I2C's product-ID exchange has no timeout
+// in sh2 (it waits for a reply that may be lost): the task watchdog covers it.
+static bool start_imu() {
+  imu_found = imu.begin_I2C();
+  if (!imu_found) return false;
+  imu.getSensorEvent(&imu_value);                // the library's decode target, before any enable
+  imu.wasReset();                                // begin_I2C's own reset: the enable follows
+  imu_reports_on = enable_imu_reports();
+  return true;
+}
+
 static void read_imu(uint32_t now_ms) {
-  static uint32_t said_missing_ms = 0, said_refused_ms = 0;
+  static uint32_t said_missing_ms = 0, said_refused_ms = 0, tried_ms = 0;
   if (!imu_found) {                              // no transport: a library call would crash
-    say_now_and_then(&said_missing_ms, "rock: no BNO085 at boot: the IMU stays stale and the "
-                                       "robot coasts (check its wiring, then reset)");
+    say_now_and_then(&said_missing_ms, "rock: no BNO085: the IMU stays stale and the robot "
+                                       "coasts (looked for every second; check its wiring)");
+    if (now_ms - tried_ms < IMU_RETRY_MS || !wire_started) return;
+    tried_ms = now_ms;
+    start_watchdog(BOOT_WATCHDOG_MS);            // begin_I2C takes 0.35 s: the step is lost
+    if (start_imu()) Serial.println("rock: BNO085 found");
+    start_watchdog(LOOP_WATCHDOG_MS);
     return;
   }
   if (imu.wasReset()) imu_reports_on = false;    // the BNO085 forgets its reports when it resets
@@ -387,21 +424,6 @@ static bool run_policy(float* action, uint32_t* inference_us) {
 
 // Setup and the control step.
 
-// The loop task's watchdog (ESP-IDF 5.x): a loop() that hangs restarts the ESP32, whose setup()
-// commands coast first. The configuration replaces the core's; the idle tasks are not watched.
-// False when it could not be set up: then nothing would restart a hung loop, and the robot refuses
-// to drive.
-static bool start_loop_watchdog() {
-  const esp_task_wdt_config_t config = {LOOP_WATCHDOG_MS, 0, true};
-  if (esp_task_wdt_reconfigure(&config) != ESP_OK && esp_task_wdt_init(&config) != ESP_OK)
-    return false;
-  const esp_err_t added = esp_task_wdt_add(nullptr);
-  return added == ESP_OK || added == ESP_ERR_INVALID_ARG;       // INVALID_ARG: already watched
-}
-
-static const char* const NO_WATCHDOG =
-    "the task watchdog could not be started: a hung loop would never restart";
-
 void setup() {
   // The motor first: a reset ESP32 may leave the module driving the last voltage, and imu.begin_I2C
   // below blocks for about half a second.
@@ -411,6 +433,7 @@ void setup() {
   // back to back, would all come after the last. One byte and one symbol: each reply as it ends.
   const bool uart_ok = Serial1.setRxFIFOFull(1) && Serial1.setRxTimeout(1);
   motor_coast();
+  const bool watchdog_ok = start_watchdog(BOOT_WATCHDOG_MS);   // a hang in setup() reboots too
   const float timeout_was_s = motor_save_timeout_if_changed();
   Serial.begin(115200);
   // USB serial (HWCDC) waits up to 100 ms for a host that is attached but not reading, then drops:
@@ -430,22 +453,17 @@ void setup() {
   refusal = check_pairing();
   if (refusal != nullptr) {                      // loop() keeps coasting and says why
     WiFi.mode(WIFI_STA);                         // for the MAC only: no radio is started
-    start_loop_watchdog();                       // it refuses already, with or without one
+    start_watchdog(LOOP_WATCHDOG_MS);            // it refuses already, with or without one
     return;
   }
 
   // begin_I2C's own Wire.begin() keeps this clock; a bus that does not start leaves no IMU.
-  const bool wire_ok = Wire.begin(PIN_IMU_SDA, PIN_IMU_SCL, I2C_HZ);
+  const bool wire_ok = wire_started = Wire.begin(PIN_IMU_SDA, PIN_IMU_SCL, I2C_HZ);
   Wire.setTimeOut(I2C_TIMEOUT_MS);
   if (!wire_ok) Serial.println("rock: Wire.begin failed (I2C pins or driver)");
-  imu_found = wire_ok && imu.begin_I2C();
-  if (imu_found) {
-    imu.getSensorEvent(&imu_value);              // the library's decode target, before any enable
-    imu.wasReset();                              // begin_I2C's own reset: the enable follows
-    imu_reports_on = enable_imu_reports();
-  } else {
-    Serial.println("rock: BNO085 not found: the IMU stays stale and the robot does not drive");
-  }
+  if (wire_ok && !start_imu())
+    Serial.println("rock: BNO085 not found: the IMU stays stale and the robot does not drive; it "
+                   "is looked for every second");
 
   // The nonce is drawn once the radio is on (esp_random is then a true random number), before any
   // packet can arrive.
@@ -466,7 +484,7 @@ void setup() {
     Serial.println("rock: the motor module's timeout is not confirmed: the robot drives only "
                    "once it is read back");
   Serial.printf("rock: robot MAC %s\n", WiFi.macAddress().c_str());
-  if (!start_loop_watchdog()) refusal = NO_WATCHDOG;
+  if (!watchdog_ok || !start_watchdog(LOOP_WATCHDOG_MS)) refusal = NO_WATCHDOG;
 }
 
 // Coasts, and says why every two seconds, with the MAC that pairing needs.

@@ -85,7 +85,9 @@ class Sitl:
     uart_config_ignored (the receiver keeps the driver's defaults, as a sketch that never set its
     FIFO threshold), module_saved_timeout_s (what the module's flash holds at power-on),
     serial_host_stalled (a USB host attached but not reading), serial_timeout_ignored (USB writes
-    wait HWCDC's 100 ms, as by a sketch that never set it)."""
+    wait HWCDC's 100 ms, as by a sketch that never set it), imu_lose_prodid (begin_I2C's
+    product-ID replies lost: each hangs it), fail:<call> (Wire.begin, WiFi.mode, esp_now_init,
+    esp_now_send, esp_task_wdt, model_version fail as their libraries report)."""
 
     def __init__(self, budget=None, build_dir=None, recovery=True):
         import deploy

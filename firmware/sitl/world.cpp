@@ -67,6 +67,7 @@ uint64_t imu_next_us = 0, imu_anchor_us = 0;
 uint64_t imu_nack_from_us = 0, imu_nack_until_us = 0, imu_stall_from_us = ~0ull;
 uint64_t imu_stall_until_us = ~0ull, imu_reset_at_us = ~0ull, stretch_at_us = ~0ull;
 uint64_t hang_at_us = ~0ull;
+int imu_lose_prodid = 0;                                      // product-ID replies to lose
 uint32_t stretch_us = 0;
 std::deque<Report> imu_queue;
 
@@ -306,6 +307,11 @@ bool world_imu_pop(float quat[4], float gyro[3]) {
   imu_queue.pop_front();
   return true;
 }
+bool world_imu_take_prodid_loss() {
+  if (imu_lose_prodid <= 0) return false;
+  imu_lose_prodid--;
+  return true;
+}
 bool world_imu_take_reset() { const bool r = imu_reset_flag; imu_reset_flag = false; return r; }
 void world_imu_read_hook() {
   if (now_us >= stretch_at_us) { stretch_at_us = ~0ull; advance(stretch_us); }
@@ -366,6 +372,7 @@ void sitl_power_on() {
   imu_nack_from_us = imu_nack_until_us = 0;
   imu_stall_from_us = imu_stall_until_us = imu_reset_at_us = stretch_at_us = hang_at_us = ~0ull;
   stretch_us = motor_latency_us = 0;
+  imu_lose_prodid = 0;
 }
 
 // Starts (or restarts) the sketch: its setup() then loop() forever, from a fresh copy.
@@ -473,6 +480,7 @@ int sitl_set(const char* name, double value) {
   else if (n == "stretch_at_us") stretch_at_us = t;
   else if (n == "stretch_us") stretch_us = (uint32_t)value;
   else if (n == "hang_at_us") hang_at_us = t;
+  else if (n == "imu_lose_prodid") imu_lose_prodid = (int)value;
   else if (n == "motor_latency_us") motor_latency_us = (uint32_t)value;
   else if (n == "uart_config_ignored") uart_config_ignored = value != 0;
   else if (n == "serial_timeout_ignored") serial_timeout_ignored = value != 0;

@@ -50,6 +50,7 @@ void world_imu_begun();                        // begin_I2C reset the sensor: re
 void world_imu_enable(uint32_t period_us);
 bool world_imu_pending();
 bool world_imu_pop(float quat_wxyz[4], float gyro[3]);
+bool world_imu_take_prodid_loss();             // a product-ID reply lost (once per count)
 bool world_imu_take_reset();                   // the sensor reset since last asked
 void world_imu_read_hook();                    // the bus may stall or hang here (faults)
 

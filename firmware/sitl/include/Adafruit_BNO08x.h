@@ -9,7 +9,9 @@
 //    between tries is decoded through that pointer);
 //  - over I2C the gyro-integrated rotation vector has no timestamp: getSensorEvent says "new"
 //    whenever the value's id is that report's;
-//  - the sensor's reset (at begin_I2C, or by itself) is reported once through wasReset.
+//  - the sensor's reset (at begin_I2C, or by itself) is reported once through wasReset;
+//  - begin_I2C's product-ID exchange (sh2_getProdIds: getProdIdOp has no timeout_us, and opProcess
+//    loops until the op completes, sh2.c 478-507 and 747-750) never returns if its reply is lost.
 #pragma once
 #include <Arduino.h>
 #include <Wire.h>
@@ -37,6 +39,8 @@ class Adafruit_BNO08x {
       return false;
     }
     world_cost(SITL_COST_imu_begin);             // i2chal_open's soft reset, delay(300), advert
+    if (world_imu_take_prodid_loss())
+      for (;;) world_spend_us(1000);             // opProcess, waiting for the lost reply
     world_imu_begun();
     shtp_open_ = true;
     reset_occurred_ = world_imu_take_reset();    // the reset's advert arrives during sh2_open
