@@ -38,3 +38,18 @@ def test_the_simulators_firmware_delay_is_the_budgets_on_the_physics_grid():
     # RockParams.action_delay_s: projection mode's 3.53 ms by the budget, on the 3 ms grid.
     grid = robot.RockParams().physics_dt_s
     assert robot.RockParams().action_delay_s == grid * round(firmware.firmware_delay_s() / grid)
+
+
+def test_the_build_script_parses_and_pins_the_versions_the_readme_names():
+    import os
+    import shutil
+    import subprocess
+    folder = os.path.dirname(firmware.__file__)
+    script = os.path.join(folder, "build.sh")
+    if shutil.which("bash"):
+        subprocess.run(["bash", "-n", script], check=True)              # it parses
+    text = open(script).read()
+    readme = " ".join(open(os.path.join(folder, "README.md")).read().split())  # lines joined
+    assert 'CORE="esp32:esp32@3.3.5"' in text and "`esp32:esp32@3.3.5`" in readme
+    for name, version in re.findall(r'"([A-Za-z ]+)@([0-9.]+)"', text):
+        assert f"{name}** {version}" in readme or f"{name} {version}" in readme, name
