@@ -4,7 +4,8 @@
     python examples/benchmark.py --vector          # also AsyncVectorEnv against parallel.VecRock
 
 One iteration of train.py at its defaults (32 robots, half rough, half flat, 64 steps each) is
-timed as train() runs it: the rollout through parallel.VecRock, GAE and the update. The rollout is
+timed as train() runs it: the rollout through parallel.VecRock (this process steps the first
+share of the robots, a worker process the other), GAE and the update. The rollout is
 then taken apart on the same robots: the same steps are recorded in this process (the policy's
 forward passes timed, each action and each motor torque kept), then replayed in as many
 processes as the workers, split as they split the robots and started together: RockEnv.step with
@@ -177,7 +178,8 @@ def run(config: train.TrainConfig | None = None, processes=None, repeats=5) -> d
 
 def vector_run(num_envs=16, steps=200, terrain="rough,flat") -> dict:
     """Simulation throughput of the two ways to use both cores: gymnasium's AsyncVectorEnv (one
-    process per robot) against parallel.VecRock (two processes, each stepping its half)."""
+    process per robot) against parallel.VecRock (this process and one worker, each stepping its
+    half)."""
     import gymnasium
     terrains = terrain.split(",")
     actions = np.zeros((num_envs, 1), np.float32)
