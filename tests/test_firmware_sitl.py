@@ -356,10 +356,47 @@ def test_a_failing_call_is_said_and_leaves_a_safe_robot(call, drives, says):
     assert driving[log["check_t_s"] > 0.5].all() if drives else not driving.any()
 
 
+def test_an_arena_too_small_for_the_model_leaves_policy_mode_coasting():
+    # AllocateTensors needs the model's measured arena; 100 kB more than the firmware's fails it.
+    s, log, driving, _ = drive(1.0, setup=lambda s: s.set("arena_extra_bytes", 100_000),
+                               hold=False, operator=lambda p, t: (sitl.POLICY, (1.0, 0.0)))
+    assert "AllocateTensors failed" in log["serial"] and not driving.any() and not s.inferences
+
+
 def test_a_model_of_another_schema_leaves_policy_mode_coasting():
     s, log, driving, _ = drive(1.0, setup=lambda s: s.set("fail:model_version", 1), hold=False,
                                operator=lambda p, t: (sitl.POLICY, (1.0, 0.0)))
     assert not driving.any() and not s.inferences
+
+
+def test_the_micros_wrap_at_71_minutes_passes_unnoticed():
+    # micros() starts 1.5 s before its wrap (2^32 us, 71.6 minutes after a boot; millis(), from
+    # the same 64-bit timer, goes on): the schedule and the motor's wait take differences of
+    # micros(), so the robot drives through the wrap without an overrun or a missed reply.
+    s, log, driving, station = drive(3.0, setup=lambda s: s.set("clock_offset_us",
+                                                                 2**32 - 1_500_000))
+    assert driving[log["check_t_s"] > 0.5].all()
+    assert station.heard[-1][1]["overruns"] == 0 and station.heard[-1][1]["motor_missed"] == 0
+
+
+def test_a_jump_through_the_sketch_spins_through_a_sag_it_can_afford():
+    # The pack reads 21.5 V, then rests at 20.6 V; the jump button is held from 2.5 s, and from
+    # the spin's first step the pack reads 17 V: the average crosses the 20 V cutoff mid-spin, the
+    # spin still runs its 360 ms at 15 V (30 steps), then the robot stops (low battery).
+    world = {}
+
+    def battery_v(t_s):
+        volts = world["sitl"].motor() if "sitl" in world else None
+        world["spinning"] = world.get("spinning") or (volts is not None and volts > 14.9)
+        return 17.0 if world["spinning"] else 21.5 if t_s < 0.05 else 20.6
+    s, log, driving, station = drive(
+        4.5, setup=lambda s: world.update(sitl=s), battery_v=battery_v, hold=False,
+        operator=lambda p, t: (sitl.JUMP if t >= 2.5 else sitl.STOP, (1.0, 0.0)))
+    spin = np.isclose(log["volts"], 15.0)
+    assert round(spin.sum() * 0.003 / PERIOD_S) == 30                  # the whole spin
+    t = log["check_t_s"]
+    assert not driving[t > first(t, spin) + 0.4].any()                  # then stopped
+    assert station.heard[-1][1]["flags"] & 0x02                         # low battery
 
 
 def test_link_lost_coasts_within_300_ms():

@@ -26,11 +26,11 @@ FIRMWARE = os.path.dirname(SITL_DIR)
 CORE = os.path.join(FIRMWARE, "libraries", "rock_core", "src")
 STATION_MAC = "24:6F:28:00:00:01"
 """The station the world's radio speaks as (world.cpp); the SITL build pairs the sketch with it."""
-STOP, PROJECTION, POLICY = 0, 1, 2
+STOP, PROJECTION, POLICY, JUMP = 0, 1, 2, 3
 SENSORS = ("quat_w", "quat_x", "quat_y", "quat_z", "gyro_u", "gyro_v", "gyro_w", "motor_angle",
            "motor_velocity")
 """The columns of Sitl.set_world's reading and of cosimulate's log["sensors"]."""
-_ACTIVE, _BOOTS, _HANDLES = [], itertools.count(), set()
+_ACTIVE, _BOOTS, _HANDLES, _ARENAS = [], itertools.count(), set(), {}
 
 
 def _sources():
@@ -87,7 +87,9 @@ class Sitl:
     serial_host_stalled (a USB host attached but not reading), serial_timeout_ignored (USB writes
     wait HWCDC's 100 ms, as by a sketch that never set it), imu_lose_prodid (begin_I2C's
     product-ID replies lost: each hangs it), fail:<call> (Wire.begin, WiFi.mode, esp_now_init,
-    esp_now_send, esp_task_wdt, model_version fail as their libraries report)."""
+    esp_now_send, esp_task_wdt, model_version fail as their libraries report), arena_extra_bytes
+    (what AllocateTensors needs beyond the model's measured arena, set at each boot),
+    clock_offset_us (micros() at boot: 2**32 less a few seconds puts its wrap into the run)."""
 
     def __init__(self, budget=None, build_dir=None, recovery=True):
         import deploy
@@ -134,6 +136,12 @@ class Sitl:
             raise RuntimeError(f"{copy} was loaded before: the sketch would not start afresh")
         _HANDLES.add(self.sketch._handle)
         self.model_len = ctypes.c_uint.in_dll(self.sketch, "g_rock_model_len").value
+        start = ctypes.addressof(ctypes.c_ubyte.in_dll(self.sketch, "g_rock_model"))
+        model = ctypes.string_at(start, self.model_len)
+        if model not in _ARENAS:   # what AllocateTensors needs: this host's TFLM's measurement
+            import deploy
+            _ARENAS[model] = deploy.arena_bytes(model)
+        self.set("arena_needed_bytes", _ARENAS[model])
         self.world.sitl_boot(self.sketch.sitl_setup, self.sketch.sitl_loop)
         self.boots += 1
 

@@ -37,6 +37,8 @@ std::string serial_text, panic_text;
 bool serial_host_stalled = false, serial_connected = true;   // the USB host, and HWCDC's view of it
 bool serial_timeout_ignored = false;                          // a sketch that never set its timeout
 std::set<std::string> failing;                                // calls that return their failure
+uint32_t arena_needed = 0, arena_extra = 0;                   // what AllocateTensors needs
+uint64_t clock_offset_us = 0;                                 // micros() at boot: a wrap on command
 size_t serial_tx_used = 0;
 int reset_reason = 0, boots = 0;
 uint64_t random_state = 0x9E3779B97F4A7C15ull;
@@ -203,7 +205,10 @@ void sketch_main() {
 
 // The sketch's side (world.h).
 extern "C" {
-uint32_t world_micros() { return (uint32_t)(now_us - boot_us); }
+// arduino-esp32's micros() and millis() both truncate the 64-bit esp_timer_get_time(): micros()
+// wraps at 2^32 us (71.6 minutes), millis() at 2^32 ms (49.7 days).
+uint32_t world_micros() { return (uint32_t)(now_us - boot_us + clock_offset_us); }
+uint32_t world_millis() { return (uint32_t)((now_us - boot_us + clock_offset_us) / 1000); }
 void world_cost(int cost) { advance(costs[cost]); }
 void world_spend_us(uint32_t us) { advance(us); }
 // USB serial as arduino-esp32 3.x's HWCDC writes it (cores/esp32/HWCDC.cpp, write): a host that
@@ -220,6 +225,7 @@ void world_serial(const char* text, uint32_t tx_timeout_ms) {
 }
 bool world_serial_timeout_ignored() { return serial_timeout_ignored; }
 bool world_fails(const char* call) { return failing.count(call) > 0; }
+uint32_t world_arena_needed() { return arena_needed + arena_extra; }
 uint32_t world_random() {
   random_state ^= random_state << 13; random_state ^= random_state >> 7;
   random_state ^= random_state << 17;
@@ -360,6 +366,8 @@ void sitl_power_on() {
   state = IDLE; serial_text.clear(); panic_text.clear(); reset_reason = 0; boots = 0;
   serial_host_stalled = serial_timeout_ignored = false; serial_connected = true; serial_tx_used = 0;
   failing.clear();
+  arena_needed = arena_extra = 0;
+  clock_offset_us = 0;
   to_module.clear(); to_robot.clear(); module_frame.clear(); radio_in.clear(); radio_out.clear();
   robot_line_free_us = module_line_free_us = module_heard_us = 0;
   module_driving = module_ever_heard = false;
@@ -481,6 +489,9 @@ int sitl_set(const char* name, double value) {
   else if (n == "stretch_us") stretch_us = (uint32_t)value;
   else if (n == "hang_at_us") hang_at_us = t;
   else if (n == "imu_lose_prodid") imu_lose_prodid = (int)value;
+  else if (n == "arena_needed_bytes") arena_needed = (uint32_t)value;
+  else if (n == "arena_extra_bytes") arena_extra = (uint32_t)value;
+  else if (n == "clock_offset_us") clock_offset_us = (uint64_t)value;
   else if (n == "motor_latency_us") motor_latency_us = (uint32_t)value;
   else if (n == "uart_config_ignored") uart_config_ignored = value != 0;
   else if (n == "serial_timeout_ignored") serial_timeout_ignored = value != 0;

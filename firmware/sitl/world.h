@@ -29,12 +29,14 @@ static inline uint16_t sitl_crc16(const uint8_t* data, int length) {
 }
 
 extern "C" {
-uint32_t world_micros();                       // since this boot
+uint32_t world_micros();                       // since this boot, wrapping at 2^32 us
+uint32_t world_millis();                       // since this boot, from the same 64-bit clock
 void world_cost(int cost);                     // one call: time advances by its table entry
 void world_spend_us(uint32_t us);              // time advances by us
 void world_serial(const char* text, uint32_t tx_timeout_ms);   // USB, HWCDC
 bool world_serial_timeout_ignored();
-bool world_fails(const char* call);            // the host made this call fail (sitl_set fail:...)
+bool world_fails(const char* call);            // the host made this call fail (fail:...)
+uint32_t world_arena_needed();                 // the model's arena, as the host measured it
 uint32_t world_random();
 [[noreturn]] void world_panic(const char* why); // the chip's panic handler: reboot
 

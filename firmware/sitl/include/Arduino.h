@@ -13,7 +13,7 @@
 #include "../world.h"
 
 inline uint32_t micros() { world_cost(SITL_COST_call); return world_micros(); }
-inline uint32_t millis() { world_cost(SITL_COST_call); return world_micros() / 1000; }
+inline uint32_t millis() { world_cost(SITL_COST_call); return world_millis(); }
 inline void delay(uint32_t ms) { world_spend_us(ms * 1000); }
 
 // The XIAO ESP32S3's pin names (variants/XIAO_ESP32S3/pins_arduino.h).

@@ -1,7 +1,9 @@
 // Host stand-in for TFLite Micro's interpreter: Invoke hands the int8 input to the host, which
 // runs the same model bytes in the tflite-micro Python package (the same kernels) and returns the
 // output; it costs the budget's inference time, from flash or from internal RAM by the model's
-// address. The arena is not measured here (deploy.arena_bytes measures it on the host).
+// address. AllocateTensors fails when the arena given is smaller than the model needs (measured
+// by the host's TFLM, deploy.arena_bytes, at each boot: an upper bound for the chip's 4-byte
+// pointers), as TFLM's allocator does; arena_used_bytes is that need.
 #pragma once
 #include "tensorflow/lite/c/common.h"
 #include "tensorflow/lite/micro/micro_mutable_op_resolver.h"
@@ -20,7 +22,7 @@ class MicroInterpreter {
     output_.data.int8 = output_bytes_;
   }
   TfLiteStatus AllocateTensors() {
-    allocated_ = resolver_.ops > 0 && arena_bytes_ > 0;
+    allocated_ = resolver_.ops > 0 && arena_bytes_ > 0 && arena_bytes_ >= world_arena_needed();
     return allocated_ ? kTfLiteOk : kTfLiteError;
   }
   TfLiteTensor* input(size_t) { return &input_; }
@@ -32,7 +34,7 @@ class MicroInterpreter {
     world_cost(in_flash ? SITL_COST_inference_flash : SITL_COST_inference_ram);
     return kTfLiteOk;
   }
-  size_t arena_used_bytes() const { return arena_bytes_; }
+  size_t arena_used_bytes() const { return world_arena_needed(); }
  private:
   const Model* model_;
   const MicroOpResolver& resolver_;
