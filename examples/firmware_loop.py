@@ -6,6 +6,7 @@ projection controller, or the int8 model in the host's TFLite Micro).
     python examples/firmware_loop.py                          # both modes, seeds 0 1 2
     python examples/firmware_loop.py --modes policy --seeds 0 1 2 3 4 5 6 7 8 9
     python examples/firmware_loop.py --modes policy --stick 1        # at full stick
+    python examples/firmware_loop.py --latency-us 1000               # the module answers 1 ms late
 
 In policy mode the weights are read from flash (firmware/README.md, "Where the model lives"):
 the budget's 6.5 ms of inference (firmware.FIRMWARE_BUDGET_US) puts the voltage about 10 ms into the
@@ -43,15 +44,18 @@ def tape_operator(mode, stick=robot.STICK_PRECISE):
 
 
 def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None,
-        stick=robot.STICK_PRECISE, recovery=True) -> dict:
+        stick=robot.STICK_PRECISE, recovery=True, latency_us=0) -> dict:
     """One lap with the compiled firmware (recovery False: built with ROCK_RECOVERY 0), the
-    operator's stick at deflection stick. Returns
+    operator's stick at deflection stick, the motor module answering latency_us late. Returns
     rectangle.lap_figures of its path (sampled every control step from the release), the
     telemetry's longest step times, and the serial text."""
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} must be one of {sorted(MODES)}")
     examples.check_stick(stick)
+    if not 0 <= latency_us <= 10_000:
+        raise ValueError(f"latency_us={latency_us!r} must be in [0, 10000] (us)")
     s = sitl.Sitl(recovery=recovery)
+    s.set("motor_latency_us", latency_us)
     env = rock.RockEnv(coast_steps=0, command_period_s=None, max_lean_deg=0.0,
                        episode_s=time_limit_s)
     operator, lap = tape_operator(MODES[mode][0], stick)
@@ -72,7 +76,8 @@ def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None,
     result.update({f"median_{k}": int(np.median([f[k] for f in heard])) for k in
                    ("sense_us", "loop_us", "inference_us")})
     result.update(longest_loop_us=max(f["loop_us"] for f in heard), overruns=heard[-1]["overruns"],
-                  stall_kicks=heard[-1]["stall_kicks"], reboots=s.boots - 1, serial=log["serial"])
+                  stall_kicks=heard[-1]["stall_kicks"], motor_missed=heard[-1]["motor_missed"],
+                  reboots=s.boots - 1, serial=log["serial"])
     if plot:
         import matplotlib.pyplot as plt
         fig, ax = plt.subplots(figsize=(6, 4.5))
@@ -91,17 +96,18 @@ def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None,
 SHOWN = ("controller", "seed", "completed", "time_s", "mean_speed_m_s", "cross_track_rms_m",
          "cross_track_max_m")
 FIRMWARE_SHOWN = ("median_sense_us", "median_loop_us", "median_inference_us", "longest_loop_us",
-                  "overruns", "stall_kicks", "reboots")
+                  "overruns", "stall_kicks", "motor_missed", "reboots")
 
 
 def compare(modes=("projection", "policy"), seeds=(0, 1, 2), time_limit_s=120.0,
-            stick=robot.STICK_PRECISE, recovery=True) -> list:
+            stick=robot.STICK_PRECISE, recovery=True, latency_us=0) -> list:
     """Each mode's lap with the firmware and in Python, per seed, printed one line each, then
     how many laps each completed and their times."""
     rows = []
     for mode in modes:
         for seed in seeds:
-            firmware_lap = run(mode, seed, time_limit_s, stick=stick, recovery=recovery)
+            firmware_lap = run(mode, seed, time_limit_s, stick=stick, recovery=recovery,
+                               latency_us=latency_us)
             with contextlib.redirect_stdout(io.StringIO()):      # printed below, as a row
                 python_lap = rectangle.run(MODES[mode][1], seed=seed, plot=False,
                                            time_limit_s=time_limit_s, stick=stick,
@@ -129,6 +135,11 @@ if __name__ == "__main__":
     parser.add_argument("--stick", type=examples.stick_arg, default=robot.STICK_PRECISE,
                         help=f"the stick's deflection: {robot.STICK_PRECISE} (default: the tape "
                              f"on flat ground) the precise gait, {robot.STICK_FULL} the fast one")
+    parser.add_argument("--latency-us", type=int, default=0,
+                        help="the motor module's own reply latency, us, 0-10000 (default 0)")
     examples.recovery_flag(parser)
     args = parser.parse_args()
-    compare(args.modes, args.seeds, stick=args.stick, recovery=args.recovery)
+    if not 0 <= args.latency_us <= 10_000:
+        parser.error(f"--latency-us {args.latency_us}: must be in [0, 10000]")
+    compare(args.modes, args.seeds, stick=args.stick, recovery=args.recovery,
+            latency_us=args.latency_us)

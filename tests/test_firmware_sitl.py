@@ -485,13 +485,13 @@ def test_a_module_reset_keeps_the_saved_timeout_guarding_the_motor():
 
 @pytest.mark.slow
 def test_a_stalled_robot_kicks_and_laps_in_the_loop():
-    # Seed 0 in projection mode: rock.ino built without recovery (ROCK_RECOVERY 0) comes to rest
+    # Seed 7 in projection mode: rock.ino built without recovery (ROCK_RECOVERY 0) comes to rest
     # short of a lap on this machine's kernels (its lap is chaotic: on other kernels it may not).
     from examples import firmware_loop
-    without = firmware_loop.run("projection", seed=0, time_limit_s=60.0, recovery=False)
+    without = firmware_loop.run("projection", seed=7, time_limit_s=60.0, recovery=False)
     assert without["stall_kicks"] == 0
     if without["completed"]:
-        pytest.skip("seed 0 laps without recovery on these kernels: no stall to recover from")
-    with_recovery = firmware_loop.run("projection", seed=0, time_limit_s=60.0)
+        pytest.skip("seed 7 laps without recovery on these kernels: no stall to recover from")
+    with_recovery = firmware_loop.run("projection", seed=7, time_limit_s=60.0)
     assert with_recovery["completed"], with_recovery["serial"][-500:]
     assert with_recovery["stall_kicks"] >= 1                 # recovery is what lapped
