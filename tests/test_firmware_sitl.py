@@ -229,6 +229,35 @@ def test_an_imu_that_comes_late_is_found_without_a_reset():
     assert "rock: BNO085 found" in log["serial"]
 
 
+def test_a_bus_held_by_sda_low_is_clocked_free_and_the_robot_drives_again():
+    # From 1.0 s a slave holds SDA low: every transfer times out (5 ms, Wire's timeout as set),
+    # the IMU goes stale and the robot coasts; the stale IMU's probe finds the bus held, and the
+    # sketch clocks SCL until SDA is released; reports come again, without a reboot.
+    s, log, driving, station = drive(2.0, events=[(1.0, lambda s, _: s.set("sda_stuck", 1))])
+    t = log["check_t_s"]
+    assert driving[(t > 0.5) & (t < 1.0)].all()
+    stop = first(t, ~driving, 1.0)
+    assert stop <= 1.0 + 0.024 + 0.012 + 0.012 + 0.010            # stale, plus the timeouts
+    assert driving[t > 1.3].all() and s.boots == 1
+    assert "rock: the I2C bus was held (SDA low): clocked free" in log["serial"]
+
+
+@pytest.mark.parametrize("nack_ms, reboots", [(150, 0), (250, 1)])
+def test_a_nack_between_the_probe_and_the_enable(nack_ms, reboots):
+    # The BNO085 resets at 1.0 s; the enable that follows passes its probe, then is NACKed for
+    # nack_ms: shtp_send retries for as long (shtp.c 309-314) and the loop blocks. The module
+    # coasts by its own 0.1 s timeout; past the watchdog's 200 ms the ESP32 reboots, and the next
+    # boot's begin_I2C brings the IMU back, without a hand reset. Either way it drives again.
+    def reset_then_nack(s, _):
+        s.set("imu_reset_at_us", s.now_us())
+        s.set("imu_nack_on_enable_us", nack_ms * 1000)
+    s, log, driving, _ = drive(3.0, events=[(1.0, reset_then_nack)])
+    t = log["check_t_s"]
+    assert s.stat("module_timeouts") == 1 and s.boots == 1 + reboots
+    assert not driving[(t > 1.0 + 0.012 + 0.1 + 0.012) & (t < 1.0 + nack_ms / 1000)].any()
+    assert driving[t > 2.5].all()
+
+
 def test_imu_absent_at_boot_coasts_and_says_why():
     s, log, driving, _ = drive(1.0, setup=lambda s: s.set("imu_present", 0))
     assert s.panics == [] and s.boots == 1 and not driving.any()

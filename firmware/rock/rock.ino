@@ -269,8 +269,34 @@ static bool start_imu() {
   return true;
 }
 
+// A slave holding SDA low (a transfer cut short by a reset or a glitch) makes every transfer time
+// out (endTransmission 5; 4 for another bus error), and only clocking SCL until it lets go frees
+// the bus: the driver released, up to 9 pulses, a STOP (SDA rising while SCL is high), then Wire
+// started again. True when SDA reads high after it and Wire started.
+static bool i2c_recover_bus() {
+  Wire.end();
+  pinMode(PIN_IMU_SDA, INPUT_PULLUP);
+  pinMode(PIN_IMU_SCL, OUTPUT_OPEN_DRAIN);
+  digitalWrite(PIN_IMU_SCL, HIGH);
+  for (int k = 0; k < 9 && digitalRead(PIN_IMU_SDA) == LOW; ++k) {
+    digitalWrite(PIN_IMU_SCL, LOW);
+    delayMicroseconds(5);
+    digitalWrite(PIN_IMU_SCL, HIGH);
+    delayMicroseconds(5);
+  }
+  pinMode(PIN_IMU_SDA, OUTPUT_OPEN_DRAIN);
+  digitalWrite(PIN_IMU_SDA, LOW);
+  delayMicroseconds(5);
+  digitalWrite(PIN_IMU_SDA, HIGH);
+  delayMicroseconds(5);
+  const bool free = digitalRead(PIN_IMU_SDA) == HIGH;
+  wire_started = Wire.begin(PIN_IMU_SDA, PIN_IMU_SCL, I2C_HZ);
+  Wire.setTimeOut(I2C_TIMEOUT_MS);
+  return free && wire_started;
+}
+
 static void read_imu(uint32_t now_ms) {
-  static uint32_t said_missing_ms = 0, said_refused_ms = 0, tried_ms = 0;
+  static uint32_t said_missing_ms = 0, said_refused_ms = 0, tried_ms = 0, probed_ms = 0;
   if (!imu_found) {                              // no transport: a library call would crash
     say_now_and_then(&said_missing_ms, "rock: no BNO085: the IMU stays stale and the robot "
                                        "coasts (looked for every second; check its wiring)");
@@ -280,6 +306,18 @@ static void read_imu(uint32_t now_ms) {
     if (start_imu()) Serial.println("rock: BNO085 found");
     start_watchdog(LOOP_WATCHDOG_MS);
     return;
+  }
+  // A stale IMU: its address probed (every 100 ms at most); a held bus is clocked free.
+  if (!rock_is_fresh(&imu_fresh, now_ms, ROCK_IMU_STALE_MS) && now_ms - probed_ms >= 100) {
+    probed_ms = now_ms;
+    Wire.beginTransmission(BNO08x_I2CADDR_DEFAULT);
+    const uint8_t bus = Wire.endTransmission();
+    if (bus == 4 || bus == 5) {
+      Serial.println(i2c_recover_bus() ? "rock: the I2C bus was held (SDA low): clocked free"
+                                       : "rock: the I2C bus stays held (SDA low): IMU stale");
+      imu_reports_on = false;                    // enabled again at the next step
+      return;
+    }
   }
   if (imu.wasReset()) imu_reports_on = false;    // the BNO085 forgets its reports when it resets
   if (!imu_reports_on) imu_reports_on = enable_imu_reports();

@@ -89,7 +89,9 @@ class Sitl:
     product-ID replies lost: each hangs it), fail:<call> (Wire.begin, WiFi.mode, esp_now_init,
     esp_now_send, esp_task_wdt, model_version fail as their libraries report), arena_extra_bytes
     (what AllocateTensors needs beyond the model's measured arena, set at each boot),
-    clock_offset_us (micros() at boot: 2**32 less a few seconds puts its wrap into the run)."""
+    clock_offset_us (micros() at boot: 2**32 less a few seconds puts its wrap into the run),
+    sda_stuck (a slave holds SDA low until SCL is clocked 9 times with Wire ended),
+    imu_nack_on_enable_us (the next report enable, after its probe, is NACKed this long)."""
 
     def __init__(self, budget=None, build_dir=None, recovery=True):
         import deploy

@@ -70,6 +70,12 @@ uint64_t imu_nack_from_us = 0, imu_nack_until_us = 0, imu_stall_from_us = ~0ull;
 uint64_t imu_stall_until_us = ~0ull, imu_reset_at_us = ~0ull, stretch_at_us = ~0ull;
 uint64_t hang_at_us = ~0ull;
 int imu_lose_prodid = 0;                                      // product-ID replies to lose
+uint32_t imu_nack_on_enable_us = 0;                           // the next enable: NACKed this long
+// The I2C bus: a slave holding SDA low answers every transfer with Wire's timeout (its driver's
+// ESP_ERR_TIMEOUT, endTransmission 5) until SCL is clocked with the driver released (Wire.end):
+// the slave lets go within 9 pulses (it finishes the byte it was sending).
+bool sda_stuck = false, wire_released = false, scl_level = true;
+int scl_pulses = 0;
 uint32_t stretch_us = 0;
 std::deque<Report> imu_queue;
 
@@ -289,12 +295,27 @@ bool world_uart_configure(uint32_t fifo_full, uint32_t timeout_symbols) {
   return true;
 }
 
+bool world_i2c_stuck() { return sda_stuck; }
+void world_imu_enable_starts() {                                // a NACK right after the probe
+  if (!imu_nack_on_enable_us) return;
+  imu_nack_from_us = now_us;
+  imu_nack_until_us = now_us + imu_nack_on_enable_us;
+  imu_nack_on_enable_us = 0;
+}
+int world_i2c_transfer(uint32_t timeout_ms) {
+  if (sda_stuck) { world_spend_us(timeout_ms * 1000); return 5; }   // ESP_ERR_TIMEOUT
+  world_cost(SITL_COST_i2c_probe);
+  return world_imu_nacking() ? 2 : 0;                             // NACK: ESP_FAIL
+}
+void world_wire_released(int released) { wire_released = released != 0; }
+void world_gpio_write(int pin, int level) {
+  if (pin != 6) return;                                           // D5, SCL
+  if (wire_released && scl_level && !level && sda_stuck && ++scl_pulses >= 9) sda_stuck = false;
+  scl_level = level != 0;
+}
+int world_gpio_read(int pin) { return pin == 5 ? !sda_stuck : 1; }   // D4, SDA (pulled up)
 bool world_imu_nacking() {
   return !imu_present || (now_us >= imu_nack_from_us && now_us < imu_nack_until_us);
-}
-bool world_i2c_probe() {
-  world_cost(SITL_COST_i2c_probe);
-  return !world_imu_nacking();
 }
 void world_imu_begun() { imu_enabled = false; imu_queue.clear(); imu_reset_flag = true; }
 void world_imu_enable(uint32_t period_us) {
@@ -381,6 +402,8 @@ void sitl_power_on() {
   imu_stall_from_us = imu_stall_until_us = imu_reset_at_us = stretch_at_us = hang_at_us = ~0ull;
   stretch_us = motor_latency_us = 0;
   imu_lose_prodid = 0;
+  sda_stuck = wire_released = false; scl_level = true; scl_pulses = 0;
+  imu_nack_on_enable_us = 0;
 }
 
 // Starts (or restarts) the sketch: its setup() then loop() forever, from a fresh copy.
@@ -489,6 +512,8 @@ int sitl_set(const char* name, double value) {
   else if (n == "stretch_us") stretch_us = (uint32_t)value;
   else if (n == "hang_at_us") hang_at_us = t;
   else if (n == "imu_lose_prodid") imu_lose_prodid = (int)value;
+  else if (n == "imu_nack_on_enable_us") imu_nack_on_enable_us = (uint32_t)value;
+  else if (n == "sda_stuck") { sda_stuck = value != 0; scl_pulses = 0; }
   else if (n == "arena_needed_bytes") arena_needed = (uint32_t)value;
   else if (n == "arena_extra_bytes") arena_extra = (uint32_t)value;
   else if (n == "clock_offset_us") clock_offset_us = (uint64_t)value;

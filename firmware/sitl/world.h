@@ -46,7 +46,12 @@ int world_uart_read(uint8_t* bytes, int length);
 void world_uart_begin(uint32_t baud, uint32_t fifo_full, uint32_t timeout_symbols);
 bool world_uart_configure(uint32_t fifo_full, uint32_t timeout_symbols);  // after begin only
 
-bool world_i2c_probe();                        // the BNO085 ACKs its address now
+int world_i2c_transfer(uint32_t timeout_ms);   // endTransmission's code: 0, 2 NACK, 5 timeout
+bool world_i2c_stuck();                        // a slave holds SDA low
+void world_imu_enable_starts();                // enableReport's request: a NACK may start
+void world_wire_released(int released);        // Wire.end (1) or Wire.begin (0)
+void world_gpio_write(int pin, int level);
+int world_gpio_read(int pin);
 bool world_imu_nacking();                      // the BNO085 NACKs now (no time spent)
 void world_imu_begun();                        // begin_I2C reset the sensor: reports off
 void world_imu_enable(uint32_t period_us);

@@ -34,7 +34,7 @@ class Adafruit_BNO08x {
   bool begin_I2C(uint8_t address = BNO08x_I2CADDR_DEFAULT, TwoWire* wire = &Wire,
                  int32_t sensor_id = 0) {
     (void)address; (void)wire; (void)sensor_id;
-    if (!world_i2c_probe()) {                    // i2c_dev->begin() fails: sh2_open never runs
+    if (world_i2c_transfer(Wire.getTimeOut()) != 0) {   // i2c_dev->begin() fails: no sh2_open
       Serial.println("I2C address not found");
       return false;
     }
@@ -65,7 +65,8 @@ class Adafruit_BNO08x {
     if (!shtp_open_) world_panic("LoadProhibited: sh2_setSensorConfig on an unopened transport");
     // setSensorConfigStart sends the request and completes the op at once; shtp_send retries a
     // NACKed write, servicing the transport between tries, for as long as the sensor NACKs.
-    while (world_imu_nacking()) service();
+    world_imu_enable_starts();
+    while (world_imu_nacking() || world_i2c_stuck()) service();   // i2chal_write 0: again
     world_cost(SITL_COST_i2c_probe);             // the request's write
     world_imu_enable(interval_us);
     return true;
@@ -77,6 +78,7 @@ class Adafruit_BNO08x {
     if (!shtp_open_) world_panic("LoadProhibited: sh2_service -> shtp_service(NULL): begin_I2C "
                                  "had failed, the transport was never opened");
     world_imu_read_hook();
+    if (world_i2c_stuck()) { world_i2c_transfer(i2c_timeout_ms()); return; }   // header: timeout
     if (world_imu_nacking()) { world_cost(SITL_COST_imu_poll); return; }   // the read fails
     if (world_imu_take_reset()) reset_occurred_ = true;
     if (!world_imu_pending()) { world_cost(SITL_COST_imu_poll); return; }
@@ -91,6 +93,7 @@ class Adafruit_BNO08x {
     r.real = quat[0]; r.i = quat[1]; r.j = quat[2]; r.k = quat[3];
     r.angVelX = gyro[0]; r.angVelY = gyro[1]; r.angVelZ = gyro[2];
   }
+  static uint32_t i2c_timeout_ms() { return Wire.getTimeOut(); }   // i2c_dev reads through Wire
   bool shtp_open_ = false, reset_occurred_ = false;
   sh2_SensorValue_t* sensor_value_ = nullptr;
 };

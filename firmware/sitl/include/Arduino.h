@@ -16,8 +16,18 @@ inline uint32_t micros() { world_cost(SITL_COST_call); return world_micros(); }
 inline uint32_t millis() { world_cost(SITL_COST_call); return world_millis(); }
 inline void delay(uint32_t ms) { world_spend_us(ms * 1000); }
 
-// The XIAO ESP32S3's pin names (variants/XIAO_ESP32S3/pins_arduino.h).
+// The XIAO ESP32S3's pin names (variants/XIAO_ESP32S3/pins_arduino.h); the I2C pins' levels are
+// the world's (a stuck SDA reads low; SCL pulses free it).
 static const uint8_t D4 = 5, D5 = 6, D6 = 43, D7 = 44;
+#define LOW 0
+#define HIGH 1
+#define INPUT_PULLUP 0x05
+#define OUTPUT_OPEN_DRAIN 0x13
+inline void pinMode(uint8_t, uint8_t) { world_cost(SITL_COST_call); }
+inline void digitalWrite(uint8_t pin, uint8_t level) { world_cost(SITL_COST_call);
+                                                       world_gpio_write(pin, level); }
+inline int digitalRead(uint8_t pin) { world_cost(SITL_COST_call); return world_gpio_read(pin); }
+inline void delayMicroseconds(uint32_t us) { world_spend_us(us); }
 #define SERIAL_8N1 0x800001c
 
 class String {
