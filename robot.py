@@ -68,8 +68,8 @@ class RockParams:
     firmware_loop: bool = False
     """Firmware loop: V from the step's start speed, action_delay_s late (False: V each substep)."""
     action_delay_s: float = 0.003
-    """With firmware_loop, step start to the new voltage: firmware.firmware_delay_s() (3.5 ms) on
-    the 3 ms physics grid (tests/test_firmware_files.py checks it); randomize: 0.5-2x."""
+    """With firmware_loop, step start to the new voltage (at most a period): firmware_delay_s()
+    (3.5 ms) on the 3 ms grid (tests/test_firmware_files.py checks it); randomize: 0.5-2x."""
 
     def __post_init__(self):
         shell.check_ranges(self, {
@@ -80,8 +80,7 @@ class RockParams:
             "no_load_speed_rad_s": (1.0, 1e4), "velocity_gain_v_per_rad_s": (0.0, 100.0),
             "voltage_limit_v": (0.1, 100.0), "lateral_friction": (0.0, 10.0),
             "control_period_s": (1e-4, 1.0), "physics_dt_s": (1e-5, 0.1)})
-        longest = self.control_period_s - self.physics_dt_s
-        shell.check_ranges(self, {"action_delay_s": (0.0, longest)})
+        shell.check_ranges(self, {"action_delay_s": (0.0, self.control_period_s)})
         self.substeps()
 
     def substeps(self) -> int:

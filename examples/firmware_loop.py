@@ -1,7 +1,8 @@
 """The firmware in the loop: rock.ino itself, compiled on the host (firmware/sitl/), drives the
 simulated robot round the 2 m x 3 m rectangle, the tape operator at the station sending real command
 packets over the simulated radio; beside it the same lap in Python (examples/rectangle.py: the
-projection controller, or the int8 model in the host's TFLite Micro).
+projection controller, or the int8 model in the host's TFLite Micro) with the firmware's delay
+(robot.RockParams firmware_loop, action_delay_s by firmware.firmware_delay_s and the latency).
 
     python examples/firmware_loop.py                          # both modes, seeds 0 1 2
     python examples/firmware_loop.py --modes policy --seeds 0 1 2 3 4 5 6 7 8 9
@@ -20,6 +21,7 @@ if __name__ == "__main__":  # a run starts here: pin the CPU kernels before nump
 import numpy as np
 
 import examples
+import firmware
 import robot
 import rock
 from firmware import sitl
@@ -93,6 +95,18 @@ def run(mode="projection", seed=0, time_limit_s=120.0, plot=False, out_dir=None,
     return result
 
 
+def delay_params(mode, latency_us=0) -> robot.RockParams:
+    """The simulator's firmware loop with the firmware's delay in mode (weights in flash), the
+    module answering latency_us late, on the 3 ms physics grid: the Python lap beside the
+    firmware's."""
+    budget = dict(firmware.FIRMWARE_BUDGET_US, motor_latency=latency_us)
+    params = robot.RockParams(firmware_loop=True)
+    delay_s = firmware.firmware_delay_s(mode, "flash", budget)
+    grid = params.physics_dt_s
+    return robot.RockParams(firmware_loop=True, action_delay_s=min(
+        grid * round(delay_s / grid), params.control_period_s))
+
+
 SHOWN = ("controller", "seed", "completed", "time_s", "mean_speed_m_s", "cross_track_rms_m",
          "cross_track_max_m")
 FIRMWARE_SHOWN = ("median_sense_us", "median_loop_us", "median_inference_us", "longest_loop_us",
@@ -111,7 +125,7 @@ def compare(modes=("projection", "policy"), seeds=(0, 1, 2), time_limit_s=120.0,
             with contextlib.redirect_stdout(io.StringIO()):      # printed below, as a row
                 python_lap = rectangle.run(MODES[mode][1], seed=seed, plot=False,
                                            time_limit_s=time_limit_s, stick=stick,
-                                           recovery=recovery)
+                                           recovery=recovery, params=delay_params(mode, latency_us))
             python_lap["seed"] = seed
             for lap in (firmware_lap, python_lap):
                 print({key: lap.get(key) for key in SHOWN + (FIRMWARE_SHOWN if lap is

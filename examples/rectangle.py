@@ -107,9 +107,11 @@ def operator_stick(terrain) -> float:
 
 def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s=300.0,
         out_dir=None, randomize=False, operator="tape", lookahead_m=LOOKAHEAD_M,
-        stick=None, on_step=None, render_mode=None, recovery=True) -> dict:
-    """One lap, the operator's stick at deflection stick (robot.STICK_PRECISE: the precise gait;
-    None: the operator's choice for the ground, operator_stick), the controller wrapped in
+        stick=None, on_step=None, render_mode=None, recovery=True,
+        params=None) -> dict:
+    """One lap (params: the robot's, robot.RockParams), the operator's stick at deflection stick
+    (robot.STICK_PRECISE: the precise gait; None: the operator's choice for the ground,
+    operator_stick), the controller wrapped in
     robot.StallRecovery unless recovery is False (its kicks: "stall_kicks"); on_step(env), if
     given, after every step (examples/animation.py films the lap with it, render_mode "rgb_array").
     Returns
@@ -123,7 +125,7 @@ def run(controller="projection", terrain="flat", seed=0, plot=True, time_limit_s
     controller = make_controller(controller)
     if recovery:
         controller = robot.StallRecovery(controller)
-    env = rock.RockEnv(render_mode, terrain=terrain, randomize=randomize, coast_steps=0,
+    env = rock.RockEnv(render_mode, params, terrain=terrain, randomize=randomize, coast_steps=0,
                        command_period_s=None, max_lean_deg=0.0, episode_s=time_limit_s)
     try:
         obs, info = env.reset(seed=seed, options={"position": CORNERS[0], "yaw": 0.0,

@@ -26,6 +26,7 @@ FIRMWARE_BUDGET_US = {
     "inference_flash": 6500,   # the same, weights read through the flash cache (est.)
     "radio_send": 50,          # esp_now_send queues the telemetry (est.)
     "boot": 300_000,           # reset to setup(): ROM, bootloader, the Arduino core (est.)
+    "serial_write": 20,        # one USB serial write: HWCDC's lock and ring-buffer copy (est.)
 }
 """us per call (README.md, "Timing budget"): firmware.sitl advances its clock by these."""
 

@@ -443,7 +443,7 @@ def test_firmware_loop_applies_the_voltage_late_and_once_per_step():
     assert once_now[0] == pytest.approx(every_substep[0], rel=0.05)
     assert 0.1 * once_now[0] < once_late[0] < 0.5 * once_now[0]
     with pytest.raises(ValueError, match="action_delay_s"):
-        robot.RockParams(action_delay_s=0.012)
+        robot.RockParams(action_delay_s=0.0121)            # more than a period
 
 
 @pytest.mark.parametrize("make, message", [

@@ -223,6 +223,7 @@ void world_spend_us(uint32_t us) { advance(us); }
 // and later writes drop at once until the host reads again.
 void world_serial(const char* text, uint32_t tx_timeout_ms) {
   const size_t n = strlen(text);
+  world_cost(SITL_COST_serial_write);
   if (!serial_host_stalled) { serial_text += text; return; }
   if (!serial_connected) return;
   if (serial_tx_used + n <= 256) { serial_tx_used += n; serial_text += text; return; }

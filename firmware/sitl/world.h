@@ -9,7 +9,7 @@
 // host (firmware.sitl) in this order (sitl_cost_names lists them).
 #define SITL_COSTS(X) X(call) X(imu_report) X(imu_poll) X(imu_begin) X(i2c_probe) \
   X(uart_byte) X(motor_latency) X(decide) X(inference_ram) X(inference_flash) X(radio_send) \
-  X(boot)
+  X(boot) X(serial_write)
 enum SitlCost {
 #define SITL_ENUM(name) SITL_COST_##name,
   SITL_COSTS(SITL_ENUM)
