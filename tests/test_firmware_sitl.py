@@ -327,6 +327,14 @@ def test_motor_replies_are_read_as_they_arrive_at_module_latencies_up_to_1_ms(mo
     assert missed_share(station, log) <= 0.05
 
 
+def test_at_a_module_latency_of_1_5_ms_the_angle_misses_the_wait_and_the_robot_coasts():
+    # The degradation past 1.4 ms: the angle's reply ends after the 4 ms wait on every step, the
+    # motor counts as stale and the robot coasts, saying so (firmware/README.md, Safety built in).
+    s, log, driving, station = drive(2.0, setup=lambda s: s.set("motor_latency_us", 1500))
+    assert not driving.any() and missed_share(station, log) > 0.95
+    assert "motor replies came after the 4000 us wait (dropped)" in log["serial"]
+
+
 def test_without_the_receive_threshold_a_steps_replies_come_together_and_too_late():
     # The driver's defaults (120 bytes or 2 idle symbols) kept, as by a sketch that never set them:
     # with the module answering 0.5 ms late, the three replies come together after the battery's,
