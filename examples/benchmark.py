@@ -97,7 +97,7 @@ def replay(job) -> float:
 def in_processes(specs, processes, actions=None, torques=None) -> float:
     """The slowest share's replay seconds, the robots split over processes as VecRock does."""
     shares = np.array_split(np.arange(len(specs)), processes)
-    start_at = time.time() + 3.0         # after every process has built its robots
+    start_at = time.time() + 1.5 + 0.05 * len(specs)   # after every process has built its robots
     jobs = [(start_at, [specs[i] for i in share],
              None if actions is None else actions[:, share],
              None if torques is None else [torques[i] for i in share]) for share in shares]
