@@ -33,10 +33,10 @@ def reset(env, seed=0):
 
 
 def drive(seconds, events=(), setup=None, battery_v=None, hold=True, station=None,
-          operator=lambda p, t: (sitl.PROJECTION, (1.0, 0.0))):
+          operator=lambda p, t: (sitl.PROJECTION, (1.0, 0.0)), budget=None):
     """The sketch for seconds, by default in projection mode at full stick towards +x;
-    setup(sitl) before boot."""
-    s = sitl.Sitl()
+    setup(sitl) before boot; budget: firmware.FIRMWARE_BUDGET_US's entries to change."""
+    s = sitl.Sitl(budget={**firmware.FIRMWARE_BUDGET_US, **(budget or {})})
     if setup:
         setup(s)
     env = rock.RockEnv(coast_steps=0, max_lean_deg=30.0)
@@ -333,6 +333,26 @@ def test_at_a_module_latency_of_1_5_ms_the_angle_misses_the_wait_and_the_robot_c
     s, log, driving, station = drive(2.0, setup=lambda s: s.set("motor_latency_us", 1500))
     assert not driving.any() and missed_share(station, log) > 0.95
     assert "motor replies came after the 4000 us wait (dropped)" in log["serial"]
+
+
+@pytest.mark.parametrize("inference_us, latency_us, every_step", [
+    (6500, 1000, True), (8000, 0, True), (8000, 1000, False)])
+def test_policy_mode_at_its_worst_case_runs_every_other_step_and_stays_fresh(
+        inference_us, latency_us, every_step):
+    # Inference from flash at the budget's 6.5 ms or the worst case's 8 ms, the module answering 0
+    # or 1 ms late. Where sensing, inference and the command's 11 bytes do not fit the 12 ms
+    # period, the step after an inference holds its action and commands at once: the policy runs
+    # every other step, every step on fresh motor data, no step overrunning.
+    s, log, driving, station = drive(
+        3.0, setup=lambda s: s.set("motor_latency_us", latency_us),
+        budget={"inference_flash": inference_us},
+        operator=lambda p, t: (sitl.POLICY, (robot.STICK_PRECISE, 0.0)))
+    steps = log["check_t_s"][-1] / PERIOD_S
+    assert driving[log["check_t_s"] > 0.5].all()
+    assert missed_share(station, log) <= 0.05 and station.heard[-1][1]["overruns"] == 0
+    share = len(s.inferences) / steps
+    assert share > 0.95 if every_step else 0.45 < share < 0.55
+    assert ("the policy runs every other step" in log["serial"]) != every_step
 
 
 def test_without_the_receive_threshold_a_steps_replies_come_together_and_too_late():

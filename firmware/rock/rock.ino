@@ -87,6 +87,7 @@ static float obs[ROCK_OBS_SIZE];
 static bool history_empty = true;
 static float last_action = 0.0f;
 static uint8_t last_mode = ROCK_MODE_STOP;
+static bool last_mode_policy = false;           // the last step drove in policy mode
 
 // The IMU's state. The library decodes every report into the last sh2_SensorValue_t given to
 // getSensorEvent, also inside enableReport while it retries a NACKed write; so that is this one,
@@ -112,10 +113,17 @@ static void say_now_and_then(uint32_t* last_ms, const char* text) {
 
 // The motor module.
 
+// When the UART's last queued byte will have left (micros()): a step's requests wait behind it.
+static uint32_t tx_free_us = 0;
+static const uint32_t UART_BYTE_US = 87;        // 10 bits at 115200 baud
+
 static void motor_send() {
   uint8_t bytes[64];                             // GenericInterface's transmit buffer is 64 bytes
   uint8_t length = 0;
-  if (motor_com.GetTxBytes(bytes, length)) Serial1.write(bytes, length);
+  if (!motor_com.GetTxBytes(bytes, length)) return;
+  Serial1.write(bytes, length);
+  const uint32_t now_us = micros();
+  tx_free_us = ((int32_t)(tx_free_us - now_us) > 0 ? tx_free_us : now_us) + length * UART_BYTE_US;
 }
 
 // Coast, never "0 V" or "0 rad/s": 0 V lets the back-EMF brake the pendulum, 0 rad/s holds it.
@@ -206,9 +214,10 @@ static void motor_drop_late_replies() {
   if (late) late_motor_replies++;
 }
 
-// Velocity and angle asked at start_us, waited for until ROCK_MOTOR_REPLY_WAIT_US after it at most.
-// True when both came; a missing one keeps its previous value (rock_core's freshness rule decides).
-static bool motor_collect(uint32_t start_us) {
+// Velocity and angle asked when the line let them out (asked_us), waited for until
+// ROCK_MOTOR_REPLY_WAIT_US after it at most. True when both came; a missing one keeps its
+// previous value (rock_core's freshness rule decides).
+static bool motor_collect(uint32_t asked_us) {
   bool velocity_in = false, angle_in = false;
   while (true) {
     motor_poll();
@@ -221,7 +230,7 @@ static bool motor_collect(uint32_t start_us) {
       angle_in = true;
     }
     if (velocity_in && angle_in) return true;
-    if ((uint32_t)(micros() - start_us) >= ROCK_MOTOR_REPLY_WAIT_US) return false;
+    if ((uint32_t)(micros() - asked_us) >= ROCK_MOTOR_REPLY_WAIT_US) return false;
   }
 }
 
@@ -470,6 +479,7 @@ void setup() {
   // been idle for 2 symbols (HardwareSerial::begin above 57600 baud): a step's three replies,
   // back to back, would all come after the last. One byte and one symbol: each reply as it ends.
   const bool uart_ok = Serial1.setRxFIFOFull(1) && Serial1.setRxTimeout(1);
+  tx_free_us = micros();                         // the line is free now (micros() need not be 0)
   motor_coast();
   const bool watchdog_ok = start_watchdog(BOOT_WATCHDOG_MS);   // a hang in setup() reboots too
   const float timeout_was_s = motor_save_timeout_if_changed();
@@ -553,9 +563,12 @@ void loop() {
   motor_guard_check(now_ms);
   const bool battery_in = power.volts_.IsFresh();
   rock_battery_update(&battery, battery_in, battery_in ? power.volts_.get_reply() : 0.0f, now_ms);
+  // The last step's command still on the wire (its inference ended late): the requests follow it.
+  const bool line_busy = (int32_t)(tx_free_us - micros()) > 0;
+  const uint32_t asked_us = line_busy ? tx_free_us : micros();
   motor_request_observations();
   read_imu(now_ms);
-  if (motor_collect(start_us)) rock_fresh_mark(&motor_fresh, now_ms); else motor_missed++;
+  if (motor_collect(asked_us)) rock_fresh_mark(&motor_fresh, now_ms); else motor_missed++;
   const uint32_t sense_us = micros() - start_us;
   if (++steps_since_timeout_sent >= 1000 / ROCK_CONTROL_PERIOD_MS) {
     steps_since_timeout_sent = 0;
@@ -611,8 +624,26 @@ void loop() {
   float action = 0.0f, volts = 0.0f;
   bool coast = true;
   uint32_t inference_us = 0;
-  if (mode == ROCK_MODE_POLICY) {
+  // The defined degradation: when the last step's inference left its command on the wire past this
+  // step's start (inference plus sensing longer than the period allows), this step holds the
+  // policy's last action and commands at once, so that the next step starts clear: the policy runs
+  // every other step, the velocity loop every step, every step on fresh motor data.
+  static float policy_action = 0.0f;
+  static bool policy_has_action = false, said_held = false;
+  const bool hold = mode == ROCK_MODE_POLICY && line_busy && policy_has_action && last_mode_policy;
+  if (hold) {
+    action = policy_action;
+    volts = rock_velocity_loop_volts(action, motor_velocity);
+    coast = false;
+    if (!said_held) {
+      said_held = true;
+      Serial.println("rock: inference and sensing overrun the period: the policy runs every "
+                     "other step (its action held between)");
+    }
+  } else if (mode == ROCK_MODE_POLICY) {
     if (run_policy(&action, &inference_us)) {
+      policy_action = action;
+      policy_has_action = true;
       volts = rock_velocity_loop_volts(action, motor_velocity);
       coast = false;
     } else {
@@ -653,6 +684,7 @@ void loop() {
   }
   if (coast) motor_coast(); else motor_volts(volts);
   last_action = action;
+  last_mode_policy = mode == ROCK_MODE_POLICY;
 
   // Report, about 10 Hz, the longest times since the last report: sensing (until the module's
   // replies were in), the whole step up to the motor command, and inference.
