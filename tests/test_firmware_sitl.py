@@ -299,7 +299,7 @@ def test_a_nacked_report_enable_is_retried_without_hanging_the_loop():
 
 
 def test_a_motor_reply_later_than_the_wait_is_not_used():
-    # From 1.0 s the module answers 5 ms late: every velocity and angle reply misses the 4 ms wait
+    # From 1.0 s the module answers 5 ms late: every velocity and angle reply misses the 5 ms wait
     # and reaches the next step's start, 12 ms old. Dropped and counted, the motor goes stale (36
     # ms) and coasts; before the fix each step took the previous step's reply as fresh.
     s, log, driving, _ = drive(3.0, events=[(1.0, lambda s, _: s.set("motor_latency_us", 5000))])
@@ -307,7 +307,7 @@ def test_a_motor_reply_later_than_the_wait_is_not_used():
     assert driving[(t > 0.5) & (t < 1.0)].all()
     assert first(t, ~driving, 1.0) <= 1.0 + 0.036 + 0.012 + 0.012 + 0.003
     assert not driving[t > 1.1].any()
-    assert "motor replies came after the 4000 us wait (dropped)" in log["serial"]
+    assert "motor replies came after the 5000 us wait (dropped)" in log["serial"]
 
 
 def missed_share(station, log):
@@ -327,12 +327,20 @@ def test_motor_replies_are_read_as_they_arrive_at_module_latencies_up_to_1_ms(mo
     assert missed_share(station, log) <= 0.05
 
 
-def test_at_a_module_latency_of_1_5_ms_the_angle_misses_the_wait_and_the_robot_coasts():
-    # The degradation past 1.4 ms: the angle's reply ends after the 4 ms wait on every step, the
+@pytest.mark.parametrize("mode", [sitl.PROJECTION, sitl.POLICY])
+def test_at_a_module_latency_of_1_5_ms_the_robot_drives_as_at_0(mode):
+    s, log, driving, station = drive(
+        2.0, setup=lambda s: s.set("motor_latency_us", 1500),
+        operator=lambda p, t: (mode, (robot.STICK_PRECISE, 0.0)))
+    assert driving[log["check_t_s"] > 0.5].all() and missed_share(station, log) <= 0.05
+
+
+def test_at_a_module_latency_of_2_5_ms_the_angle_misses_the_wait_and_the_robot_coasts():
+    # The degradation past 2.4 ms: the angle's reply ends after the 5 ms wait on every step, the
     # motor counts as stale and the robot coasts, saying so (firmware/README.md, Safety built in).
-    s, log, driving, station = drive(2.0, setup=lambda s: s.set("motor_latency_us", 1500))
+    s, log, driving, station = drive(2.0, setup=lambda s: s.set("motor_latency_us", 2500))
     assert not driving.any() and missed_share(station, log) > 0.95
-    assert "motor replies came after the 4000 us wait (dropped)" in log["serial"]
+    assert "motor replies came after the 5000 us wait (dropped)" in log["serial"]
 
 
 @pytest.mark.parametrize("inference_us, latency_us, every_step", [
@@ -357,15 +365,15 @@ def test_policy_mode_at_its_worst_case_runs_every_other_step_and_stays_fresh(
 
 def test_without_the_receive_threshold_a_steps_replies_come_together_and_too_late():
     # The driver's defaults (120 bytes or 2 idle symbols) kept, as by a sketch that never set them:
-    # with the module answering 0.5 ms late, the three replies come together after the battery's,
-    # past the 4 ms wait, on every step: the motor is stale and the robot never drives.
+    # with the module answering 1.5 ms late, the three replies come together after the battery's,
+    # past the 5 ms wait, on every step: the motor is stale and the robot never drives.
     def setup(s):
-        s.set("motor_latency_us", 500)
+        s.set("motor_latency_us", 1500)
         s.set("uart_config_ignored", 1)
     s, log, driving, station = drive(2.0, setup=setup)
     assert not driving.any()
     assert missed_share(station, log) > 0.95
-    assert "motor replies came after the 4000 us wait (dropped)" in log["serial"]
+    assert "motor replies came after the 5000 us wait (dropped)" in log["serial"]
 
 
 def test_the_modules_flash_is_written_only_when_its_timeout_differs():

@@ -383,7 +383,7 @@ static inline bool rock_mac_is_unicast(const uint8_t mac[6]) {
 #define ROCK_MOTOR_TIMEOUT_S 0.1f       // the Vertiq module coasts by itself after this silence
 #endif
 #ifndef ROCK_MOTOR_REPLY_WAIT_US
-#define ROCK_MOTOR_REPLY_WAIT_US 4000   // longest wait for the module's replies after step start
+#define ROCK_MOTOR_REPLY_WAIT_US 5000   // longest wait for the module's replies after they are asked
 #endif
 #ifndef ROCK_SCHEDULE_SLACK_US
 #define ROCK_SCHEDULE_SLACK_US 200      // a step starting later than this has overrun
