@@ -6,7 +6,8 @@ deploy.py's held-out observations (both sticks, both terrains), against deploy.M
     python examples/int8_calibration.py runs/ship/checkpoint.pt
 
 deploy.py itself calibrates on both terrains and both sticks (4 episodes, seeds from 20000) and
-holds out seeds from 30000; this asks what a narrower set costs, variant by variant.
+holds out seeds from 30000; this asks what a narrower set costs, variant by variant. It needs the
+deploy extra (TensorFlow and TFLite Micro); --help does not.
 """
 import argparse
 
@@ -15,7 +16,6 @@ if __name__ == "__main__":  # a run starts here: pin the CPU kernels before nump
 import numpy as np
 
 import agent
-import deploy
 import robot
 
 BOTH = (robot.STICK_FULL, robot.STICK_PRECISE)
@@ -25,6 +25,7 @@ def run(checkpoint=agent.SHIPPED_POLICY, samples=1000, seed=50_000) -> list:
     """Rows (calibration terrain, variant, mean and max action error on the held-out set, within
     deploy.MAX_ERROR); calibration: the first samples/2 observations of a full-stick and of a
     precise-stick episode on that terrain."""
+    import deploy                      # the deploy extra: a clear message if it is not installed
     policy = agent.load_policy(checkpoint)
     held_out = deploy.rollout_observations(policy, episodes=4, seed=30_000, sticks=BOTH)
     rows = []
