@@ -118,8 +118,8 @@ class VecRock:
     def step(self, actions) -> Step:
         for pipe, share in zip(self.pipes, self.shares[1:]):
             pipe.send(("step", actions[share]))
-        parts, finished = self.local.step(actions[self.shares[0]])   # the workers step theirs
-        parts, finished = [parts], list(finished)
+        columns, finished = self.local.step(actions[self.shares[0]])   # the workers step theirs
+        parts = [columns]
         for pipe in self.pipes:
             columns, done = pipe.recv()
             parts.append(columns)

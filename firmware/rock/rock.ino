@@ -87,7 +87,10 @@ static float obs[ROCK_OBS_SIZE];
 static bool history_empty = true;
 static float last_action = 0.0f;
 static uint8_t last_mode = ROCK_MODE_STOP;
-static bool last_mode_policy = false;           // the last step drove in policy mode
+// The policy's last action, held on a step that cannot fit an inference (loop()); a new mode
+// forgets it.
+static float policy_action = 0.0f;
+static bool policy_has_action = false;
 
 // The IMU's state. The library decodes every report into the last sh2_SensorValue_t given to
 // getSensorEvent, also inside enableReport while it retries a NACKed write; so that is this one,
@@ -189,14 +192,19 @@ static void motor_poll() {
   }
 }
 
-// At boot: the timeout is saved only when the module's differs (then says what it was), so that
-// neither every boot nor a reboot loop writes its flash. A module holds its saved value after a
-// reset, or the one a boot of this sketch set, which saved it if it differed.
-static float motor_save_timeout_if_changed() {
+// At boot only: asks the module's timeout and waits up to 50 ms for its reply (then IsFresh()).
+static void motor_ask_timeout() {
   motor.timeout_.get(motor_com);
   motor_send();
   const uint32_t asked_ms = millis();
   while (!motor.timeout_.IsFresh() && millis() - asked_ms < 50) motor_poll();
+}
+
+// At boot: the timeout is saved only when the module's differs (then says what it was), so that
+// neither every boot nor a reboot loop writes its flash. A module holds its saved value after a
+// reset, or the one a boot of this sketch set, which saved it if it differed.
+static float motor_save_timeout_if_changed() {
+  motor_ask_timeout();
   const float was_s = motor.timeout_.IsFresh() ? motor.timeout_.get_reply() : NAN;
   const bool same = fabsf(was_s - ROCK_MOTOR_TIMEOUT_S) < 1e-3f;   // false for NAN (no reply)
   motor_set_timeout(!same);
@@ -521,10 +529,7 @@ void setup() {
     Serial.println("rock: ESP-NOW start failed: the link stays lost");
   setup_policy();
 
-  motor.timeout_.get(motor_com);                 // read back the module's timeout
-  motor_send();
-  const uint32_t asked_ms = millis();
-  while (!motor.timeout_.IsFresh() && millis() - asked_ms < 50) motor_poll();
+  motor_ask_timeout();                           // read back the module's timeout
   motor_guard_check(millis());
   if (motor_guard_ok(millis()))
     Serial.printf("rock: motor module timeout %.3f s, read back\n", ROCK_MOTOR_TIMEOUT_S);
@@ -609,7 +614,11 @@ void loop() {
       rock_decide(&inputs, &battery, &jump_state, motor_angle, motor_velocity, now_ms);
   const uint8_t mode = decision.mode;
   uint8_t flags = decision.flags;
-  if (mode != last_mode) { projection.has_previous = false; last_mode = mode; }
+  if (mode != last_mode) {
+    projection.has_previous = false;
+    policy_has_action = false;
+    last_mode = mode;
+  }
 
   // The observation every step, stopped or not, so that the history is continuous.
   RockState state = {last_action, {current.command[0], current.command[1]},
@@ -628,9 +637,8 @@ void loop() {
   // step's start (inference plus sensing longer than the period allows), this step holds the
   // policy's last action and commands at once, so that the next step starts clear: the policy runs
   // every other step, the velocity loop every step, every step on fresh motor data.
-  static float policy_action = 0.0f;
-  static bool policy_has_action = false, said_held = false;
-  const bool hold = mode == ROCK_MODE_POLICY && line_busy && policy_has_action && last_mode_policy;
+  static bool said_held = false;
+  const bool hold = mode == ROCK_MODE_POLICY && line_busy && policy_has_action;
   if (hold) {
     action = policy_action;
     volts = rock_velocity_loop_volts(action, motor_velocity);
@@ -684,7 +692,6 @@ void loop() {
   }
   if (coast) motor_coast(); else motor_volts(volts);
   last_action = action;
-  last_mode_policy = mode == ROCK_MODE_POLICY;
 
   // Report, about 10 Hz, the longest times since the last report: sensing (until the module's
   // replies were in), the whole step up to the motor command, and inference.

@@ -78,7 +78,7 @@ class Adafruit_BNO08x {
     if (!shtp_open_) world_panic("LoadProhibited: sh2_service -> shtp_service(NULL): begin_I2C "
                                  "had failed, the transport was never opened");
     world_imu_read_hook();
-    if (world_i2c_stuck()) { world_i2c_transfer(i2c_timeout_ms()); return; }   // header: timeout
+    if (world_i2c_stuck()) { world_i2c_transfer(Wire.getTimeOut()); return; }  // header: timeout
     if (world_imu_nacking()) { world_cost(SITL_COST_imu_poll); return; }   // the read fails
     if (world_imu_take_reset()) reset_occurred_ = true;
     if (!world_imu_pending()) { world_cost(SITL_COST_imu_poll); return; }
@@ -93,7 +93,6 @@ class Adafruit_BNO08x {
     r.real = quat[0]; r.i = quat[1]; r.j = quat[2]; r.k = quat[3];
     r.angVelX = gyro[0]; r.angVelY = gyro[1]; r.angVelZ = gyro[2];
   }
-  static uint32_t i2c_timeout_ms() { return Wire.getTimeOut(); }   // i2c_dev reads through Wire
   bool shtp_open_ = false, reset_occurred_ = false;
   sh2_SensorValue_t* sensor_value_ = nullptr;
 };
