@@ -41,11 +41,30 @@ def hidden_sizes(text: str) -> tuple:
     return sizes
 
 
+def input_mask(dropped=()) -> np.ndarray:
+    """(OBS_SIZE,) float32: 0 for each dropped input, 1 for the rest. dropped holds names of
+    robot.OBS_SPEC (that value in every frame) and "history" (frames t-1 and t-2 entirely)."""
+    keep = np.ones((robot.OBS_HISTORY, len(robot.OBS_SPEC)), np.float32)
+    for name in dropped:
+        if name == "history":
+            keep[1:] = 0
+        elif name in robot.OBS_INDEX:
+            keep[:, robot.OBS_INDEX[name]] = 0
+        else:
+            raise ValueError(f"dropped input {name!r} is not 'history' nor one of "
+                             f"robot.OBS_SPEC's {list(robot.OBS_INDEX)}")
+    return keep.reshape(-1)
+
+
 class ActorCritic(nn.Module):
-    """Actor and critic MLPs, a state-independent log-std; the clipped actor mean is the policy."""
+    """Actor and critic MLPs, a state-independent log-std; the clipped actor mean is the policy.
+    dropped (input_mask's names): inputs both networks never see. Their columns of the first
+    layers' weights start at 0 and their gradients are zeroed, so Adam leaves them at 0 (as if
+    the input were always 0): the weights need no mask elsewhere, deploy and the firmware run them.
+    """
 
     def __init__(self, obs_size=robot.OBS_SIZE, hidden=(512, 256, 128), activation="relu",
-                 init_std=1.0):
+                 init_std=1.0, dropped=()):
         super().__init__()
 
         def mlp(size):
@@ -57,6 +76,12 @@ class ActorCritic(nn.Module):
         self.actor, self.critic = mlp(obs_size), mlp(obs_size)
         self.log_std = nn.Parameter(torch.full((1,), math.log(init_std)))
         self.hidden, self.activation, self.obs_size = tuple(hidden), activation, obs_size
+        self.dropped, keep = tuple(dropped), torch.from_numpy(input_mask(dropped))
+        if self.dropped:
+            for first in (self.actor[0], self.critic[0]):
+                first.weight.register_hook(lambda grad: grad * keep)
+                with torch.no_grad():
+                    first.weight.mul_(keep)
 
     def mean(self, obs):
         """The actor's mean action (B, 1) for observations (B, obs_size)."""
@@ -102,7 +127,7 @@ def weights_digest(model: nn.Module) -> str:
 
 def network_record(model: ActorCritic) -> dict:
     """What rebuilds the network and checks its inputs (nanoGPT's model_args)."""
-    return {"hidden": model.hidden, "activation": model.activation,
+    return {"hidden": model.hidden, "activation": model.activation, "dropped": list(model.dropped),
             "obs_spec": [list(item) for item in robot.OBS_SPEC], "obs_history": robot.OBS_HISTORY}
 
 
@@ -134,8 +159,13 @@ def load_checkpoint(path) -> dict:
 def load_policy(path=SHIPPED_POLICY) -> PolicyController:
     """A controller from a checkpoint or shipped policy, its network rebuilt from what it stores."""
     state = load_checkpoint(path)
-    model = ActorCritic(hidden=tuple(state["hidden"]), activation=state["activation"])
+    dropped = tuple(state.get("dropped", ()))                  # files before the option: none
+    model = ActorCritic(hidden=tuple(state["hidden"]), activation=state["activation"],
+                        dropped=dropped)
     model.load_state_dict(state["model"])
+    keep = torch.from_numpy(input_mask(dropped))
+    if any(bool((first.weight * (1 - keep)).any()) for first in (model.actor[0], model.critic[0])):
+        raise ValueError(f"{path}: its weights use the inputs it records as dropped, {dropped}")
     return PolicyController(model)
 
 
@@ -144,7 +174,7 @@ def ship(checkpoint, path=SHIPPED_POLICY) -> str:
     state = load_checkpoint(checkpoint)
     log = os.path.join(os.path.dirname(os.path.abspath(checkpoint)), "log.csv")
     log_bytes = open(log, "rb").read()                    # no log, no ship: FileNotFoundError
-    keep = ("model", "hidden", "activation", "obs_spec", "obs_history", "config",
+    keep = ("model", "hidden", "activation", "dropped", "obs_spec", "obs_history", "config",
             "extension", "iteration", "steps", "elapsed_s", "early_digest", "early_kernels")
     policy = io.BytesIO()
     torch.save({key: state[key] for key in keep if key in state}, policy)
@@ -281,7 +311,8 @@ def check_resume(path, given: dict, fields, extension: dict | None = None) -> di
         raise ValueError(f"{path} was written by an older train.py (settings {unknown} are gone); "
                          "it cannot be resumed, only loaded")
     differ = {k: (v, saved.get(k)) for k, v in given.items()
-              if k not in ("resume", "total_steps") and saved.get(k) != v}
+              if k not in ("resume", "total_steps")
+              and saved.get(k, getattr(fields.get(k), "default", None)) != v}  # newer: its default
     differ.update({k: (v, saved_extension.get(k)) for k, v in (extension or {}).items()
                    if saved_extension.get(k) != v})
     if differ:

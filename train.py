@@ -51,6 +51,9 @@ class TrainConfig:
     """Domain randomisation (friction, masses, centres of mass, velocity-loop gain)."""
     reward: str = ""
     """Reward weights to change, "name=value,..." over robot.REWARD_WEIGHTS; "" keeps them all."""
+    drop_inputs: str = ""
+    """Inputs the networks never see, "name,...": robot.OBS_SPEC names (in every frame) or
+    "history" (the two older frames); see observation_design.md. "" drops none."""
     learning_rate: float = 1e-3
     """Initial Adam step size; 1e-4..3e-3. The KL rule adapts it."""
     desired_kl: float = 0.01
@@ -109,6 +112,7 @@ class TrainConfig:
                              f"{sorted(agent.ACTIVATIONS)}")
         agent.hidden_sizes(self.hidden)
         reward_weights(self.reward)
+        agent.input_mask(filter(None, self.drop_inputs.split(",")))
 
 
 def reward_weights(text: str) -> dict:
@@ -283,7 +287,8 @@ def train(config: TrainConfig, extension: Extension | None = None, stop_after: i
     extension = extension or Extension()
     agent.seed_all(config.seed)                   # everything seeded in one place
     model = agent.ActorCritic(hidden=agent.hidden_sizes(config.hidden), init_std=config.init_std,
-                              activation=config.activation)
+                              activation=config.activation,
+                              dropped=tuple(filter(None, config.drop_inputs.split(","))))
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     run = agent.Run(config, extension, model, optimizer)             # or resumes one
     batch = config.num_envs * config.steps_per_env

@@ -310,3 +310,16 @@ def test_smoke_animation_films_a_lap_a_turn_and_a_jump(tmp_path):
     assert result["lap_frames"] >= 5          # one lap of a chaotic robot: not its figures
     for name, path in result["paths"].items():
         assert Image.open(path).n_frames >= 5 and result["bytes"][name] < 2e6, name
+
+
+@pytest.mark.slow
+def test_ablation_pairs_each_policy_against_the_first(capsys):
+    import agent
+    from examples import ablation
+    results = ablation.run([agent.SHIPPED_POLICY, agent.SHIPPED_POLICY], episodes=2,
+                           conditions=(False,), first_seed=200_002)
+    shipped = results[(agent.SHIPPED_POLICY, False)]["per_episode_velocity_along_m_s"]
+    alone = ablation.score(agent.SHIPPED_POLICY, 2, False, 200_002)[1]
+    assert shipped == alone["per_episode_velocity_along_m_s"] and len(shipped) == 2
+    assert results[("projection", False)]["per_episode_velocity_along_m_s"] != shipped
+    assert "+0.000 +- 0.000" in capsys.readouterr().out              # a policy minus itself

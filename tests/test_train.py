@@ -303,3 +303,41 @@ def test_the_robots_step_the_same_in_one_process_or_split_over_several():
         runs.append((first, np.stack([s.obs for s in steps]), np.stack([s.reward for s in steps])))
     for one, split in zip(*runs):
         assert np.array_equal(one, split)
+
+
+def test_a_dropped_inputs_weights_start_and_stay_at_zero_under_adam():
+    keep = agent.input_mask(["history", "sin_projection_angle"]).reshape(3, 15)
+    assert keep[1:].sum() == 0 and keep[0].sum() == 14 and keep[0, 13] == 0  # the 14th value
+    model = agent.ActorCritic(hidden=(8,), dropped=("cos_motor_angle",))
+    optimizer = torch.optim.Adam(model.parameters(), lr=0.1)
+    for _ in range(3):
+        mean, value = model(torch.randn(16, robot.OBS_SIZE))
+        (mean.square().sum() + value.sum()).backward()
+        optimizer.step()
+        optimizer.zero_grad()
+    columns = robot.OBS_INDEX["cos_motor_angle"] + 15 * np.arange(3)
+    for first in (model.actor[0], model.critic[0]):
+        assert first.weight[:, columns].abs().max() == 0 and first.weight.abs().sum() > 0
+    with pytest.raises(ValueError, match="'angle' is not 'history' nor one of.*last_action"):
+        train.TrainConfig(drop_inputs="angle")
+
+
+@pytest.mark.slow
+def test_a_dropped_input_stays_unseen_through_training_loading_and_refusal(tmp_path):
+    dropped = "history,sin_projection_angle"
+    result = train.train(tiny(tmp_path, total_steps=64, num_workers=1, drop_inputs=dropped))
+    policy = agent.load_policy(result["checkpoint"])
+    keep = agent.input_mask(dropped.split(",")) == 1
+    assert keep.sum() == 14 and policy.model.dropped == tuple(dropped.split(","))
+    for first in (policy.model.actor[0], policy.model.critic[0]):    # updated, and still 0 there
+        assert first.weight[:, ~keep].abs().max() == 0 and first.weight[:, keep].abs().min() > 0
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, robot.OBS_SIZE).astype(np.float32)
+    other = obs.copy()
+    other[~keep] = rng.uniform(-1, 1, (~keep).sum())
+    assert np.array_equal(policy(obs), policy(other))             # the dropped inputs change nothing
+    state = torch.load(result["checkpoint"], weights_only=True)
+    state["model"]["actor.0.weight"][:, 20] = 0.1                  # frame t-1 used after all
+    torch.save(state, tmp_path / "uses_it.pt")
+    with pytest.raises(ValueError, match="use the inputs it records as dropped"):
+        agent.load_policy(tmp_path / "uses_it.pt")
