@@ -15,15 +15,40 @@
 #
 # `train.py` is proximal policy optimisation (PPO) in plain PyTorch. This notebook computes its
 # two pure functions by hand (`compute_gae`, `ppo_loss`), runs a training run of a few seconds to
-# show the loop and its log, then loads the shipped policy (trained for 27 minutes) and looks at its
-# learning curve and at what its value function predicts. About a minute in all.
+# show the loop and its log, then shows how the shipped policy was trained (its command and its
+# log's learning curve, without rerunning it), loads it and looks at what its value function
+# predicts. About a minute in all.
 #
 # Make it with `jupytext --to ipynb examples/notebooks/02_ppo.py`; files go under `runs/`.
 
+# %% [markdown]
+# ## Setup
+#
+# The first cell, as in notebook 1 (whose "Setup" says more): if Python does not find the library,
+# pip installs it, editable, from `ROCK_REPO`: a folder or a `git+https://` URL; left at `None`,
+# the environment variable `ROCK_REPO`, else `../..`, the repository this notebook sits in. On
+# Colab (torch is preinstalled there) set it to the uploaded folder or to the URL. Then
+# `import cpu; cpu.pin()` pins numpy's and torch's CPU kernels before they load.
+
 # %%
-import math
+ROCK_REPO = None  # where pip installs the library from if it is missing: a folder or git+https://
+import importlib.util
+import os
+import subprocess
+import sys
+
+if importlib.util.find_spec("agent") is None:              # not installed: install it, editable
+    source = ROCK_REPO or os.environ.get("ROCK_REPO") or os.path.join("..", "..")
+    if source.startswith("git+"):                             # a URL: clone it, then as a folder
+        if not os.path.isdir("rock"):
+            subprocess.check_call(["git", "clone", "--depth", "1", source[len("git+"):], "rock"])
+        source = "rock"
+    subprocess.check_call([sys.executable, "-m", "pip", "install", "-e", source])
+    sys.path.insert(0, os.path.abspath(source))               # importable now, without a restart
 
 import cpu; cpu.pin()  # noqa: E702  first: the CPU kernels, before numpy and torch load
+import math
+
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
@@ -97,8 +122,9 @@ plt.show()
 # `train.train(TrainConfig(...))` is the whole loop: collect a rollout from every robot, compute
 # advantages, update the network for a few epochs, print one line. Four robots, 64 steps each,
 # three iterations: a few seconds, far too short to learn anything, enough to read the log. The
-# progress line's columns are explained when it starts. A real run is `python train.py` (1.05 M
-# steps, 7.6-8.6 minutes on two cores, 1.6-2.0 times the controller's speed on rough ground).
+# progress line's columns are explained when it starts. A real run is `python train.py`: 1.05 M
+# steps, 7.6-8.9 minutes measured on two cores, and on six training seeds 1.5-2.0 times the
+# controller's speed on rough ground (README, "A few lines to try").
 
 # %%
 config = train.TrainConfig(total_steps=3 * 4 * 64, num_envs=4, num_workers=1, steps_per_env=64,
@@ -108,21 +134,38 @@ log = learning_curve.read_log(result["log"])
 print({key: log[key] for key in ("steps", "velocity_along_m_s", "policy_loss", "value_loss")})
 
 # %% [markdown]
-# ## Load the shipped policy, and its learning curve
+# ## How the shipped policy was trained: its command and its learning curve
 #
-# The shipped policy is 2.6 M steps of the stick's recipe (`recipe.py --gaits --keep-fast-gait`:
-# plain PPO for the first 1.04 M steps, then an imitation term whose teacher is the projection
-# controller at the precise stick and the network's own earlier copy at full stick), 27 minutes on
-# two cores. Its log is in the repository; the spike of the KL at 1.04 M steps is the imitation's
-# first update. The dashed line is the projection controller's velocity along the command on
-# rough ground (0.16-0.18 m/s in `docs/RESULTS.md`, 0.171 on its 400 held-out episodes); the
-# training rollouts mix flat and rough ground and the exploration noise, so the line is a landmark,
-# not a score.
+# The shipped policy is the same loop as the tiny run above, `train.train`, with 32 robots and
+# the stick's recipe, run by this command (README, "A few lines to try"):
+#
+#     python recipe.py --gaits --keep-fast-gait --imitation-coef 12 --imitation-full-stick 0.5 \
+#       --imitation-start 0.4 --teacher-ramp-rad 0.25 --total-steps 2600000 --seed 0 \
+#       --run-dir runs/ship
+#     python -c "import agent; agent.ship('runs/ship/checkpoint.pt')"
+#
+# `recipe.py` is plain PPO for the first 40 % of the iterations (`--imitation-start 0.4`), then
+# adds an imitation term whose teacher is the projection controller at the precise stick and the
+# network's own earlier copy at full stick. Rerunning it takes as long as its log's elapsed time
+# (printed below); the log ships with the policy, `policies/rock_policy_log.csv`, one row per
+# iteration with the columns of the tiny run's log, so the training can be read without being
+# rerun. The spike of the KL where the imitation starts is the imitation's first update. The
+# dashed line is the projection controller's velocity along the command on rough ground
+# (0.16-0.18 m/s in `docs/RESULTS.md`, 0.171 on its 400 held-out episodes); the training
+# rollouts mix flat and rough ground and the exploration noise, so the line is a landmark, not a
+# score.
 
 # %%
-policy = agent.load_policy()
+shipped_log = learning_curve.read_log(f"{agent.HERE}/policies/rock_policy_log.csv")
+iterations = len(shipped_log["steps"])
+imitation_from = shipped_log["steps"][int(math.ceil(0.4 * (iterations - 1)))]
+print(f"the shipped run's log: {iterations} iterations, {shipped_log['steps'][-1]:.0f} steps in "
+      f"{shipped_log['elapsed_s'][-1] / 60:.1f} minutes; imitation from {imitation_from:.0f} "
+      f"steps; explained variance over the last 20 iterations "
+      f"{np.mean(shipped_log['explained_variance'][-20:]):.2f}")
 curve = learning_curve.run(f"{agent.HERE}/policies/rock_policy_log.csv", baseline_m_s=0.171)
 plt.show()
+policy = agent.load_policy()                     # the policy that run made, as shipped
 
 # %% [markdown]
 # ## What the value function does
@@ -136,10 +179,11 @@ plt.show()
 # observation, not the terrain, the friction or the motor gain that domain randomisation drew, so
 # it can only predict what such states earn over the draws it was trained on: here far below the
 # nominal robot's return on flat ground, much nearer the randomised draws'. `V` is also an
-# expectation over what may come (a new random command every 3-5 s), so one episode's return
-# scatters round it; the printed correlations say how much of an episode's course the critic
-# foresees. The learning curve's explained variance (0.8 above) is measured against GAE's returns,
-# which lean on `V` itself after a few steps (`lambda` 0.9), not against a whole episode's return.
+# expectation over what may come (a new random command every 3-5 s, `robot.TaskConfig`'s
+# `command_period_s`), so one episode's return scatters round it; the printed correlations say
+# how much of an episode's course the critic foresees. The learning curve's explained variance
+# (printed above) is measured against GAE's returns, which lean on `V` itself after a few steps
+# (`lambda` 0.9, `train.TrainConfig`'s `gae_lambda`), not against a whole episode's return.
 
 # %%
 gamma = 0.995

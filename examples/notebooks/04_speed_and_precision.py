@@ -22,7 +22,31 @@
 # measures, live and small, why a difference between two controllers needs hundreds of episodes.
 # About a minute. Make it with `jupytext --to ipynb examples/notebooks/04_speed_and_precision.py`.
 
+# %% [markdown]
+# ## Setup
+#
+# The first cell, as in notebook 1 (whose "Setup" says more): if Python does not find the library,
+# pip installs it, editable, from `ROCK_REPO`: a folder or a `git+https://` URL; left at `None`,
+# the environment variable `ROCK_REPO`, else `../..`, the repository this notebook sits in. On
+# Colab (torch is preinstalled there) set it to the uploaded folder or to the URL. Then
+# `import cpu; cpu.pin()` pins numpy's and torch's CPU kernels before they load.
+
 # %%
+ROCK_REPO = None  # where pip installs the library from if it is missing: a folder or git+https://
+import importlib.util
+import os
+import subprocess
+import sys
+
+if importlib.util.find_spec("agent") is None:              # not installed: install it, editable
+    source = ROCK_REPO or os.environ.get("ROCK_REPO") or os.path.join("..", "..")
+    if source.startswith("git+"):                             # a URL: clone it, then as a folder
+        if not os.path.isdir("rock"):
+            subprocess.check_call(["git", "clone", "--depth", "1", source[len("git+"):], "rock"])
+        source = "rock"
+    subprocess.check_call([sys.executable, "-m", "pip", "install", "-e", source])
+    sys.path.insert(0, os.path.abspath(source))               # importable now, without a restart
+
 import cpu; cpu.pin()  # noqa: E702  first: the CPU kernels, before numpy and torch load
 import matplotlib.pyplot as plt
 import numpy as np
