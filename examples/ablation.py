@@ -12,6 +12,7 @@ comes with its standard error.
 """
 import multiprocessing
 import os
+import time
 
 if __name__ == "__main__":  # a run starts here: pin the CPU kernels before numpy and torch load
     import cpu; cpu.pin()  # noqa: E702
@@ -27,9 +28,12 @@ RANDOMIZE = {"on": (True,), "off": (False,), "both": (True, False)}
 def score(name, episodes, randomize, first_seed) -> tuple:
     """One controller's tracking episodes: "projection" or a policy file (in a worker process)."""
     import agent
+    began = time.time()
     controller = robot.ProjectionController() if name == "projection" else agent.load_policy(name)
     result = compare.evaluate_tracking(controller, episodes=episodes, seed=first_seed,
                                        randomize=randomize, recovery=False)
+    print(f"scored {name}, randomisation {'on' if randomize else 'off'}: {episodes} episodes in "
+          f"{time.time() - began:.0f} s", flush=True)                         # progress
     return (name, randomize), result
 
 
