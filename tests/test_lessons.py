@@ -1,6 +1,7 @@
 """The policies committed for the lessons (policies/lessons/): each holds the settings of the
 command its README gives, loads, and stays within the size the course allows."""
 import argparse
+import csv
 import dataclasses
 import os
 import re
@@ -26,8 +27,19 @@ def commands() -> dict:
 def test_the_readme_names_every_lesson_file_and_each_is_small():
     files = sorted(f for f in os.listdir(LESSONS) if f.endswith(".pt"))
     assert files == sorted(commands()) and len(files) == 5
-    sizes = [os.path.getsize(os.path.join(LESSONS, f)) for f in os.listdir(LESSONS)]
+    sizes = [os.path.getsize(os.path.join(folder, f)) for folder, _, names in os.walk(LESSONS)
+             for f in names]
     assert max(sizes) <= 2e6 and sum(sizes) <= 20e6
+
+
+def test_exercise_13s_ten_logs_are_there_each_of_300k_steps():
+    folder = os.path.join(LESSONS, "break_ppo")
+    names = sorted(f"{run}_s{seed}_log.csv" for run in ("base", "lam0", "lam1", "noclip", "nonorm")
+                   for seed in (0, 1))
+    assert sorted(os.listdir(folder)) == names
+    for name in names:
+        rows = list(csv.DictReader(open(os.path.join(folder, name))))
+        assert rows[0]["iteration"] == "1" and int(rows[-1]["steps"]) >= 300_000, name
 
 
 @pytest.mark.parametrize("name", sorted(commands()))
