@@ -310,9 +310,9 @@ def check_resume(path, given: dict, fields, extension: dict | None = None) -> di
     if unknown:
         raise ValueError(f"{path} was written by an older train.py (settings {unknown} are gone); "
                          "it cannot be resumed, only loaded")
-    differ = {k: (v, saved.get(k)) for k, v in given.items()
-              if k not in ("resume", "total_steps")
-              and saved.get(k, getattr(fields.get(k), "default", None)) != v}  # newer: its default
+    newer = {k: f.default for k, f in fields.items()} if isinstance(fields, dict) else {}
+    differ = {k: (v, saved.get(k, newer.get(k))) for k, v in given.items()      # newer fields:
+              if k not in ("resume", "total_steps") and saved.get(k, newer.get(k)) != v}  # default
     differ.update({k: (v, saved_extension.get(k)) for k, v in (extension or {}).items()
                    if saved_extension.get(k) != v})
     if differ:
