@@ -41,6 +41,14 @@ def hidden_sizes(text: str) -> tuple:
     return sizes
 
 
+def dropped_inputs(text: str) -> tuple:
+    """"history,sin_projection_angle" -> ("history", "sin_projection_angle"), each checked by
+    input_mask; "" -> () (TrainConfig.drop_inputs)."""
+    names = tuple(filter(None, text.split(",")))
+    input_mask(names)
+    return names
+
+
 def input_mask(dropped=()) -> np.ndarray:
     """(OBS_SIZE,) float32: 0 for each dropped input, 1 for the rest. dropped holds names of
     robot.OBS_SPEC (that value in every frame) and "history" (frames t-1 and t-2 entirely)."""
@@ -76,12 +84,12 @@ class ActorCritic(nn.Module):
         self.actor, self.critic = mlp(obs_size), mlp(obs_size)
         self.log_std = nn.Parameter(torch.full((1,), math.log(init_std)))
         self.hidden, self.activation, self.obs_size = tuple(hidden), activation, obs_size
-        self.dropped, keep = tuple(dropped), torch.from_numpy(input_mask(dropped))
+        self.dropped, self.keep = tuple(dropped), torch.from_numpy(input_mask(dropped))
         if self.dropped:
             for first in (self.actor[0], self.critic[0]):
-                first.weight.register_hook(lambda grad: grad * keep)
+                first.weight.register_hook(lambda grad: grad * self.keep)
                 with torch.no_grad():
-                    first.weight.mul_(keep)
+                    first.weight.mul_(self.keep)
 
     def mean(self, obs):
         """The actor's mean action (B, 1) for observations (B, obs_size)."""
@@ -163,8 +171,8 @@ def load_policy(path=SHIPPED_POLICY) -> PolicyController:
     model = ActorCritic(hidden=tuple(state["hidden"]), activation=state["activation"],
                         dropped=dropped)
     model.load_state_dict(state["model"])
-    keep = torch.from_numpy(input_mask(dropped))
-    if any(bool((first.weight * (1 - keep)).any()) for first in (model.actor[0], model.critic[0])):
+    firsts = (model.actor[0], model.critic[0])
+    if any(bool((first.weight * (1 - model.keep)).any()) for first in firsts):
         raise ValueError(f"{path}: its weights use the inputs it records as dropped, {dropped}")
     return PolicyController(model)
 
@@ -300,7 +308,9 @@ def numpy_rng_state(saved=None):
 
 
 def check_resume(path, given: dict, fields, extension: dict | None = None) -> dict:
-    """The training checkpoint at path; ValueError if shipped, outdated or given settings differ."""
+    """The training checkpoint at path; ValueError if shipped, outdated or given settings differ.
+    fields: the config's __dataclass_fields__ (a field newer than the file counts at its default).
+    """
     state = load_checkpoint(path)
     if "optimizer" not in state:
         raise ValueError(f"{path}: a shipped policy, not a training checkpoint (no optimiser "
@@ -310,9 +320,9 @@ def check_resume(path, given: dict, fields, extension: dict | None = None) -> di
     if unknown:
         raise ValueError(f"{path} was written by an older train.py (settings {unknown} are gone); "
                          "it cannot be resumed, only loaded")
-    newer = {k: f.default for k, f in fields.items()} if isinstance(fields, dict) else {}
-    differ = {k: (v, saved.get(k, newer.get(k))) for k, v in given.items()      # newer fields:
-              if k not in ("resume", "total_steps") and saved.get(k, newer.get(k)) != v}  # default
+    newer = {k: f.default for k, f in fields.items()}          # fields added since: their default
+    differ = {k: (v, saved.get(k, newer[k])) for k, v in given.items()
+              if k not in ("resume", "total_steps") and saved.get(k, newer[k]) != v}
     differ.update({k: (v, saved_extension.get(k)) for k, v in (extension or {}).items()
                    if saved_extension.get(k) != v})
     if differ:

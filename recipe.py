@@ -171,7 +171,7 @@ def parse(argv=None, cli=None) -> tuple:
     recipe_args = {k: v for k, v in args.items() if k in names}
     config = train.config_from_args({k: v for k, v in args.items() if k not in names})
     if config.resume:                # config_from_args checked the PPO settings and the steps
-        state = agent.check_resume(config.resume, {}, train.fields_of(train.TrainConfig),
+        state = agent.check_resume(config.resume, {}, train.TrainConfig.__dataclass_fields__,
                                    recipe_args)
         recipe_args = state.get("extension", {})
         gone = sorted(set(recipe_args) - names)

@@ -112,7 +112,7 @@ class TrainConfig:
                              f"{sorted(agent.ACTIVATIONS)}")
         agent.hidden_sizes(self.hidden)
         reward_weights(self.reward)
-        agent.input_mask(filter(None, self.drop_inputs.split(",")))
+        agent.dropped_inputs(self.drop_inputs)
 
 
 def reward_weights(text: str) -> dict:
@@ -288,7 +288,7 @@ def train(config: TrainConfig, extension: Extension | None = None, stop_after: i
     agent.seed_all(config.seed)                   # everything seeded in one place
     model = agent.ActorCritic(hidden=agent.hidden_sizes(config.hidden), init_std=config.init_std,
                               activation=config.activation,
-                              dropped=tuple(filter(None, config.drop_inputs.split(","))))
+                              dropped=agent.dropped_inputs(config.drop_inputs))
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     run = agent.Run(config, extension, model, optimizer)             # or resumes one
     batch = config.num_envs * config.steps_per_env
@@ -351,14 +351,10 @@ def exit_status(result: dict) -> int:
     return 128 + signal.Signals[result["stopped_by"]] if result["stopped_by"] else 0
 
 
-def fields_of(cls) -> list:
-    return [f.name for f in fields(cls)]
-
-
 def resume_config(path, total_steps=None, given: dict | None = None) -> TrainConfig:
     """The checkpoint's TrainConfig to resume it (larger total_steps: longer); flags must agree."""
     given = {**(given or {}), **({"total_steps": total_steps} if total_steps else {})}
-    state = agent.check_resume(path, given, fields_of(TrainConfig))
+    state = agent.check_resume(path, given, TrainConfig.__dataclass_fields__)
     total = given.get("total_steps") or state["config"]["total_steps"]
     if state["steps"] >= total:
         raise ValueError(f"{path} has already trained {state['steps']} steps: give a total_steps "

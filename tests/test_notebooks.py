@@ -26,8 +26,8 @@ FIGURES = {"01_robot_and_controller.py": 4, "02_ppo.py": 3, "03_int8_and_firmwar
 """The inline PNG figures each notebook shows."""
 FIGURES_WITHOUT_DEPLOY = 2
 """Notebook 3's without the deploy extra: its numpy walk-through's."""
-GIFS = {"01_robot_and_controller.py": 1}
-"""The animations (inline GIFs) a notebook shows."""
+GIFS = {"01_robot_and_controller.py": 3}
+"""The animations (inline GIFs) a notebook shows: the lap, a turn and a jump."""
 PIP_EDITABLE = [sys.executable, "-m", "pip", "install", "-e"]
 RUNS = [pytest.param(path, True, id=os.path.basename(path)) for path in NOTEBOOKS] + [
     pytest.param(path, False, id=os.path.basename(path)[:-3] + "-without-deploy.py")
