@@ -13,8 +13,12 @@ the recorded actions (the robots' whole step, no pipes), and the physics alone, 
 torques through stepSimulation (the moving robot's contacts, not a resting one's). The rollout's
 wall time less those is the pipes and the waiting. The physical limit is the physics replay in as
 many processes as there are cores: the rollout's throughput as a fraction of it is what the
-Python around the physics, the pipes and the policy cost. Run it on an otherwise idle machine.
+Python around the physics, the pipes and the policy cost. Last, the update's arithmetic rate
+against a large matrix product's, and the floor of a whole run: its iterations at the physical
+limit plus GAE and the update, with no Python, pipes or forward passes. Run it on an otherwise
+idle machine.
 """
+import math
 import multiprocessing
 import os
 import time
@@ -132,6 +136,26 @@ def iteration(config: train.TrainConfig, model, repeats) -> dict:
     return {name: float(np.median(values)) for name, values in times.items()}
 
 
+def matmul_flops_per_s(n=1024, repeats=10) -> float:
+    """This machine's float32 rate on a large matrix product, at the update's torch threads."""
+    before = cpu.set_threads("update")
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    torch.mm(a, b)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        torch.mm(a, b)
+    seconds = time.perf_counter() - start
+    torch.set_num_threads(before)
+    return 2 * n ** 3 * repeats / seconds
+
+
+def update_flops(config: train.TrainConfig, model) -> float:
+    """The update's arithmetic: about 6 flops per weight per sample (2 forward, 4 backward), every
+    sample of the batch through actor and critic once an epoch."""
+    weights = sum(m.weight.numel() for m in model.modules() if isinstance(m, torch.nn.Linear))
+    return 6.0 * weights * config.num_envs * config.steps_per_env * config.epochs
+
+
 def run(config: train.TrainConfig | None = None, processes=None, repeats=5) -> dict:
     """The parts of one iteration of config (train.py's defaults), in seconds (medians of repeats:
     the rollout's parts from repeats x steps_per_env recorded steps, each replay timed 3 times),
@@ -173,6 +197,13 @@ def run(config: train.TrainConfig | None = None, processes=None, repeats=5) -> d
     print(f"rollout {throughput:.0f} steps/s; physical limit (the physics replay in {processes} "
           f"processes) {limit:.0f} steps/s: fraction {result['fraction_of_limit']:.2f}; the "
           f"update's share of the iteration {result['update_share']:.2f}")
+    result["update_flops_per_s"] = update_flops(config, model) / parts["update_s"]
+    result["matmul_flops_per_s"] = matmul_flops_per_s()
+    iterations = math.ceil(config.total_steps / batch)
+    result["floor_s"] = iterations * (limit_s + parts["gae_s"] + parts["update_s"])
+    print(f"the update: {result['update_flops_per_s'] / 1e9:.0f} Gflop/s, a large matrix "
+          f"product here {result['matmul_flops_per_s'] / 1e9:.0f}; the physical limit and the "
+          f"update alone, {iterations} iterations: {result['floor_s'] / 60:.1f} min")
     return result
 
 

@@ -4,6 +4,7 @@
     python examples/stall.py policy --seed 1                   # the shipped policy
     python examples/stall.py policy --laps 40                  # seeds 0-39, without and with it
     python examples/stall.py --laps 40 --first-seed 40         # seeds 40-79
+    python examples/stall.py teacher:0.25 --laps 40 --first-seed 40   # what the recipe imitates
     python examples/stall.py --docs                            # docs/stall_recovery.png
 
 At a corner the corners operator turns the command by 90 degrees. A shell rolling along an edge
@@ -37,11 +38,33 @@ STALLED_S = 5.0
 """run() reports a stall the robot stayed in for at least this long."""
 
 
+class Teacher:
+    """The recipe's teacher as a controller: the projection law with its jump at an error of +-pi
+    made a ramp ramp_rad wide (recipe.teacher_actions), what the recipe's actor imitates."""
+
+    def __init__(self, ramp_rad: float):
+        import recipe
+        recipe.RecipeConfig(teacher_ramp_rad=ramp_rad)       # the recipe's range check
+        self.ramp_rad = ramp_rad
+
+    def __call__(self, obs):
+        import recipe
+        return recipe.teacher_actions(np.asarray(obs, np.float32)[None], self.ramp_rad)[0]
+
+
 def make_controller(controller):
-    """rectangle.make_controller's names and callables, or a checkpoint's path (*.pt)."""
+    """rectangle.make_controller's names and callables, a checkpoint's path (*.pt), or teacher:RAD
+    (the recipe's teacher with a ramp RAD wide: Teacher)."""
     if isinstance(controller, str) and controller.endswith(".pt"):
         import agent
         return agent.load_policy(controller)
+    if isinstance(controller, str) and controller.startswith("teacher:"):
+        try:
+            ramp_rad = float(controller.split(":", 1)[1])
+        except ValueError:
+            raise ValueError(f"controller={controller!r}: teacher:RAD takes a ramp width in "
+                             "radians, e.g. teacher:0.25") from None
+        return Teacher(ramp_rad)
     return rectangle.make_controller(controller)
 
 
@@ -244,8 +267,9 @@ if __name__ == "__main__":
     parser = examples.cli(__doc__)
     parser.set_defaults(seed=1)
     parser.add_argument("controller", nargs="?", default=None,
-                        help="projection (default), policy, int8 or a checkpoint (*.pt); with "
-                        "--laps, comma-separated (default policy,projection)")
+                        help="projection (default), policy, int8, a checkpoint (*.pt) or "
+                        "teacher:RAD (the recipe's teacher, its ramp RAD wide); with --laps, "
+                        "comma-separated (default policy,projection)")
     parser.add_argument("--operator", default="corners", choices=["tape", "corners"])
     parser.add_argument("--stick", type=examples.stick_arg, default=robot.STICK_PRECISE)
     parser.add_argument("--recovery", action="store_true",

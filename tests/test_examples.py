@@ -294,6 +294,24 @@ def test_stalled_is_the_recoverys_state_and_ratios_pair_the_laps_both_complete()
     assert stall.ratios(laps, "a", "b") == (1.1, 1.5, 1)                  # seed 0 alone
 
 
+def test_the_teacher_controller_is_the_recipes_teacher_and_its_ramp_is_checked():
+    from examples import stall
+    import recipe
+    obs = np.zeros(robot.OBS_SIZE, np.float32)
+    obs[robot.OBS_INDEX["command_x"]] = 0.5
+    obs[robot.OBS_INDEX["cos_motor_angle"]] = 1.0
+    near_pi = np.pi - 0.05                                         # error 0.05 rad short of pi
+    obs[robot.OBS_INDEX["sin_projection_angle"]] = np.sin(near_pi)
+    obs[robot.OBS_INDEX["cos_projection_angle"]] = np.cos(near_pi)
+    assert stall.make_controller("projection")(obs)[0] == 1.0       # the law's jump: full action
+    teacher = stall.make_controller("teacher:0.25")
+    assert teacher(obs)[0] == recipe.teacher_actions(obs[None], 0.25)[0, 0]
+    assert abs(teacher(obs)[0] - 0.05 / 0.25) < 1e-5               # on the ramp, not the jump
+    for bad in ("teacher:wide", "teacher:-0.1"):
+        with pytest.raises(ValueError, match="teacher|ramp"):
+            stall.make_controller(bad)
+
+
 def test_smoke_digests_replay_within_one_process():
     from examples import digests
     first = digests.trajectory("rough", "tape", (0.5, 1.0), steps=40)

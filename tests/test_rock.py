@@ -291,6 +291,10 @@ def test_smoke_benchmark():
     assert result["rollout_s"] > 0 and result["limit_steps_per_s"] > 0
     assert 0 < result["fraction_of_limit"]
     assert result["rollout_parts_s"]["physics (stepSimulation, the workers in parallel)"] > 0
+    assert result["floor_s"] > 0 and result["matmul_flops_per_s"] > 0
+    import agent     # two 45-512-256-128-1 networks, 6 flops per weight, 2,048 samples, 5 epochs
+    weights = 2 * (45 * 512 + 512 * 256 + 256 * 128 + 128)
+    assert benchmark.update_flops(train.TrainConfig(), agent.ActorCritic()) == 6 * weights * 2048 * 5
 
 
 def test_smoke_projection_demo(tmp_path):
