@@ -287,8 +287,14 @@ if __name__ == "__main__":
     args = parser.parse_args()
     names = (args.controller or ("policy,projection" if args.laps else "projection")).split(",")
     for name in names:
-        if name not in ("projection", "policy", "int8") and not name.endswith(".pt"):
-            parser.error(f"controller {name!r}: projection, policy, int8 or a *.pt file")
+        if name.startswith("teacher:"):
+            try:
+                make_controller(name)
+            except ValueError as error:
+                parser.error(str(error))
+        elif name not in ("projection", "policy", "int8") and not name.endswith(".pt"):
+            parser.error(f"controller {name!r}: projection, policy, int8, a *.pt file or "
+                         "teacher:RAD")
     if args.laps < 0 or args.jobs < 1:
         parser.error(f"--laps {args.laps} must be >= 0 and --jobs {args.jobs} >= 1")
     if args.docs or args.out_dir:

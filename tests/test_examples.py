@@ -259,8 +259,9 @@ def test_smoke_firmware_loop_drives_the_robot_off_the_corner():
 
 
 def test_firmware_in_the_loop_completes_the_rectangle_in_policy_mode():
-    # Seed 1, at the precise stick (firmware_loop's default): of seeds 0-9 the firmware's laps get
-    # stuck on 6 and 7, the Python int8 model's on 0 (docs/RESULTS.md, "The firmware in the loop").
+    # Seed 1, at the precise stick (firmware_loop's default): with stall recovery every seed of 0-9
+    # laps, in the firmware and in Python (docs/RESULTS.md, "The firmware in the loop"); before it,
+    # with the policy shipped until 820bef1, the firmware's got stuck on 6 and 7, Python's on 0.
     pytest.importorskip("deploy")                 # the sketch's inference: TFLite Micro
     from examples import firmware_loop
     lap = firmware_loop.run("policy", seed=1, time_limit_s=60.0)

@@ -1,6 +1,6 @@
 """The shipped policy is what the README's training command trains.
 
-The whole run takes about 25 minutes; the tests replay its first PPO iterations (seconds) and
+The whole run takes about 27 minutes; the tests replay its first PPO iterations (seconds) and
 compare the weights with the digest the run recorded at that point where the CPU kernels are the
 ones it was trained with (cpu.kernels), and its first iteration's figures with the shipped
 log's within a measured tolerance everywhere."""

@@ -65,10 +65,11 @@ from examples import compare, rectangle
 # seed study (training seeds 0-4, 400 episodes each), all trained by PPO as it was before "PPO's
 # fixes" (some of their options have since been removed: RESULTS names the code that trains them);
 # beside them plain PPO after the fixes, with the robots coasting at random phases (the seed study
-# "Coasting at random phases": seeds 0-4, 400 episodes each) and the shipped policy at both ends of
-# its stick, from "Held-out comparison" (full stick: 400 episodes; the precise stick: 100; the
-# tape on rectangle seeds 0-19). The drift=-200 run, which learnt to stand
-# still (0.006 m/s, no lap), is left out.
+# "Coasting at random phases": seeds 0-4, 400 episodes each) and the policy shipped until commit
+# 820bef1 (imitation 6, before stall recovery; `git checkout 820bef1`) at both ends of its stick,
+# from "Held-out comparison" (full stick: 400 episodes; the precise stick: 100; the tape on
+# rectangle seeds 0-19). The drift=-200 run, which learnt to stand still (0.006 m/s, no lap), is
+# left out.
 
 # %%
 controller = (0.176, 0.210)
@@ -108,7 +109,8 @@ ax.scatter(fixed[:, 0], fixed[:, 1], marker="s", color="tab:purple",
            label="plain PPO now (random coasting phases), training seeds 0-4")
 ax.scatter(*controller, marker="*", s=250, color="black", label="projection controller")
 shipped = np.array([(0.156, 0.220), (0.280, 1.309)])          # precise stick, full stick
-ax.plot(*shipped.T, "D-", color="tab:red", label="shipped policy: precise stick (left), full")
+ax.plot(*shipped.T, "D-", color="tab:red",
+        label="the policy shipped until 820bef1: precise stick (left), full")
 ax.set_yscale("log")
 ax.set_xlim(0.1, 0.36)
 ax.set_ylim(0.1, 3.0)
