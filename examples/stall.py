@@ -43,13 +43,12 @@ class Teacher:
     made a ramp ramp_rad wide (recipe.teacher_actions), what the recipe's actor imitates."""
 
     def __init__(self, ramp_rad: float):
-        import recipe
+        import recipe                                        # torch: only where a teacher drives
         recipe.RecipeConfig(teacher_ramp_rad=ramp_rad)       # the recipe's range check
-        self.ramp_rad = ramp_rad
+        self.ramp_rad, self.actions = ramp_rad, recipe.teacher_actions
 
     def __call__(self, obs):
-        import recipe
-        return recipe.teacher_actions(np.asarray(obs, np.float32)[None], self.ramp_rad)[0]
+        return self.actions(np.asarray(obs, np.float32)[None], self.ramp_rad)[0]
 
 
 def make_controller(controller):
